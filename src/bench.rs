@@ -1,0 +1,108 @@
+//! `bench`: simulation speed on one thread for a fixed excitation pattern, and (for impulse
+//! joints) how far joint anchors drift apart.
+
+use crate::model::{JointKind, Model};
+use crate::sim::{Controller, SimState, Simulation};
+use rapier3d_f64::na::Point3;
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The fixed excitation pattern: every muscle follows 0.15 + 0.1·sin(2π·t/1.3 s + phase), with
+/// phases spread over the muscles; trunk actuators hold the initial joint angles with PD torques
+/// (Kp 200 Nm/rad, Kd 20 Nm·s/rad). Deterministic, so every run simulates the same motion.
+#[derive(Debug, Clone)]
+pub struct BenchPattern {
+    held: Vec<(usize, f64)>,
+}
+
+impl BenchPattern {
+    /// Pattern for a model starting at `q0`.
+    pub fn new(model: &Model, q0: &[f64]) -> Self {
+        Self {
+            held: model.actuators.iter().map(|a| (a.dof, q0[a.dof])).collect(),
+        }
+    }
+}
+
+impl Controller for BenchPattern {
+    fn control(&mut self, s: &SimState, excitations: &mut [f64], torques: &mut [f64]) {
+        let n = excitations.len().max(1) as f64;
+        for (m, e) in excitations.iter_mut().enumerate() {
+            let phase = std::f64::consts::TAU * m as f64 / n;
+            *e = 0.15 + 0.1 * (std::f64::consts::TAU * s.time / 1.3 + phase).sin();
+        }
+        for (t, &(d, q0)) in torques.iter_mut().zip(&self.held) {
+            *t = 200.0 * (q0 - s.q[d]) - 20.0 * s.qdot[d];
+        }
+    }
+}
+
+/// Benchmark figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Model name.
+    pub model: String,
+    /// Joint formulation used.
+    pub joints: String,
+    /// Steps simulated.
+    pub steps: u64,
+    /// Simulated time in s.
+    pub simulated_s: f64,
+    /// Wall-clock (one thread) time in s.
+    pub wall_s: f64,
+    /// Microseconds per step.
+    pub us_per_step: f64,
+    /// Simulated seconds per CPU second.
+    pub realtime_factor: f64,
+    /// Largest distance between a joint's anchor on parent and child over the run, mm
+    /// (zero by construction for multibody joints).
+    pub max_joint_separation_mm: f64,
+    /// Why the run stopped early, if it did.
+    pub stopped: Option<String>,
+}
+
+/// Largest joint-anchor separation (m) in the current state.
+pub fn joint_separation(model: &Model, state: &SimState) -> f64 {
+    model
+        .joints
+        .iter()
+        .filter(|j| j.kind != JointKind::Free)
+        .map(|j| {
+            let p = state.body_poses[j.parent.unwrap_or(0)] * Point3::from(j.pos_in_parent);
+            let c = state.body_poses[j.child] * Point3::from(j.pos_in_child);
+            (p - c).norm()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Runs the benchmark for `duration` s of simulated time.
+pub fn run(model: Arc<Model>, duration: f64) -> BenchReport {
+    let mut sim = Simulation::new(model.clone());
+    let mut pattern = BenchPattern::new(&model, &sim.state().q);
+    let steps = (duration / model.time_step).round() as u64;
+    let mut separation: f64 = 0.0;
+    let mut stopped = None;
+    let start = Instant::now();
+    for _ in 0..steps {
+        if let Err(e) = sim.step(&mut pattern) {
+            stopped = Some(e.to_string());
+            break;
+        }
+        separation = separation.max(joint_separation(&model, sim.state()));
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let done = sim.steps();
+    let simulated = done as f64 * model.time_step;
+    BenchReport {
+        model: model.name.clone(),
+        joints: format!("{:?}", model.joint_formulation),
+        steps: done,
+        simulated_s: simulated,
+        wall_s: wall,
+        us_per_step: wall * 1e6 / done.max(1) as f64,
+        realtime_factor: simulated / wall,
+        max_joint_separation_mm: separation * 1e3,
+        stopped,
+    }
+}

@@ -1,0 +1,15 @@
+//! sts-opt: predictive simulation of rising from a chair with a 3D musculoskeletal model, and
+//! optimisation of passive prosthetic knee and ankle settings.
+//!
+//! Data flows one way: model files → [`model`] → [`sim`] (rapier physics with [`muscle`] and
+//! [`contact`]) driven by a [`controller`]; [`output`] records and writes what the simulation
+//! produced; [`inspect`] and [`bench`] are read-only views for the command line.
+
+pub mod bench;
+pub mod contact;
+pub mod controller;
+pub mod inspect;
+pub mod model;
+pub mod muscle;
+pub mod output;
+pub mod sim;

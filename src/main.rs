@@ -1,0 +1,248 @@
+//! The `sts-opt` command line: parses flags, calls the library, prints results.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use sts_opt::controller::{ConstantExcitation, ExcitationTable};
+use sts_opt::model::load::load_model;
+use sts_opt::model::{JointFormulation, Model};
+use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
+use sts_opt::sim::{Controller, Simulation};
+
+/// Predictive sit-to-stand simulation with a 3D musculoskeletal model (rapier physics).
+///
+/// Units everywhere: SI (m, kg, N, s); angles in rad in trajectories (`inDegrees=no`) and in
+/// degrees only where a file or flag says so (DoF ranges in model files).
+#[derive(Parser)]
+#[command(name = "sts-opt", version, about, long_about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Show a model: total mass (kg), DoFs, and each muscle's MTU length (m) and moment arms (m)
+    /// about every DoF it crosses, at the initial pose or at a pose given with --pose.
+    Inspect {
+        /// Model file (scenarios/models/*.ron).
+        model: PathBuf,
+        /// Override DoF values: NAME=VALUE in rad (rotations) or m (translations); repeatable.
+        #[arg(long = "pose", value_name = "DOF=VALUE")]
+        pose: Vec<String>,
+        /// Print one JSON object (total_mass, dofs, muscles[].name/mtu_length/moment_arms).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Simulate a model from its settled seated pose and write the trajectory as OpenSim .sto and
+    /// CSV (time in s, DoFs in rad/m, then speeds, COM, bodies, muscles, contacts, torques).
+    Simulate {
+        /// Model file.
+        model: PathBuf,
+        /// Simulated time in s.
+        #[arg(long, default_value_t = 2.0)]
+        duration: f64,
+        /// Constant excitation for every muscle (0.01..1), or a .sto/.csv table with a `time`
+        /// column and columns named after muscles (excitation) or actuated DoFs (torque, Nm),
+        /// interpolated linearly; unlisted muscles stay at the minimum excitation.
+        #[arg(long, default_value = "0.01")]
+        excitation: String,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames written per simulated second.
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+    },
+    /// Measure simulation speed on one thread: microseconds per step and simulated seconds per
+    /// CPU second, for a fixed excitation pattern over the baseline model.
+    Bench {
+        /// Model file.
+        #[arg(long, default_value = "scenarios/models/baseline.ron")]
+        model: PathBuf,
+        /// Simulated time in s.
+        #[arg(long, default_value_t = 5.0)]
+        duration: f64,
+        /// Joint formulation to measure (overrides the model file).
+        #[arg(long, value_parser = ["multibody", "impulse"])]
+        joints: Option<String>,
+        /// rapier substeps per step (overrides the model file).
+        #[arg(long)]
+        substeps: Option<usize>,
+        /// Print one JSON object (us_per_step, realtime_factor, ...).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn load(path: &Path) -> Result<Model> {
+    match load_model(path) {
+        Ok(loaded) => {
+            for w in &loaded.warnings {
+                eprintln!("{w}");
+            }
+            Ok(loaded.model)
+        }
+        Err(e) => bail!("{e}"),
+    }
+}
+
+fn parse_pose(model: &Model, pose: &[String]) -> Result<Vec<f64>> {
+    let mut q = model.initial_coordinates();
+    for item in pose {
+        let (name, value) = item
+            .split_once('=')
+            .with_context(|| format!("--pose `{item}`: expected DOF=VALUE"))?;
+        let d = model
+            .dof_index(name)
+            .with_context(|| format!("--pose: unknown DoF `{name}`"))?;
+        q[d] = value
+            .parse()
+            .with_context(|| format!("--pose {name}: `{value}` is not a number"))?;
+    }
+    Ok(q)
+}
+
+fn excitation_controller(model: &Model, spec: &str) -> Result<Box<dyn Controller>> {
+    let min = model.muscle_dynamics.min_excitation;
+    if let Ok(v) = spec.parse::<f64>() {
+        if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+            bail!("--excitation {v}: a constant excitation must be between 0 and 1");
+        }
+        return Ok(Box::new(ConstantExcitation::uniform(model, v)));
+    }
+    let table = read_table(Path::new(spec)).map_err(|e| anyhow::anyhow!("--excitation: {e}"))?;
+    let known = |l: &str| {
+        model.muscle_index(l).is_some()
+            || model.actuators.iter().any(|a| model.dofs[a.dof].name == l)
+    };
+    let unknown: Vec<&str> = table.labels[1..]
+        .iter()
+        .map(String::as_str)
+        .filter(|l| !known(l))
+        .collect();
+    if !unknown.is_empty() {
+        bail!(
+            "--excitation {spec}: columns {unknown:?} name no muscle or actuated DoF of model `{}`",
+            model.name
+        );
+    }
+    Ok(Box::new(ExcitationTable {
+        times: table.rows.iter().map(|r| r[0]).collect(),
+        muscle_columns: model
+            .muscles
+            .iter()
+            .map(|m| table.column(&m.name))
+            .collect(),
+        actuator_columns: model
+            .actuators
+            .iter()
+            .map(|a| table.column(&model.dofs[a.dof].name))
+            .collect(),
+        values: table.rows,
+        default_excitation: min,
+    }))
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Inspect { model, pose, json } => {
+            let m = load(&model)?;
+            let q = parse_pose(&m, &pose)?;
+            let report = sts_opt::inspect::inspect(&m, &q);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", sts_opt::inspect::to_text(&report));
+            }
+        }
+        Command::Simulate {
+            model,
+            duration,
+            excitation,
+            out,
+            rate,
+        } => {
+            if !(duration.is_finite() && duration > 0.0) {
+                bail!("--duration must be a positive number of seconds");
+            }
+            if !(rate.is_finite() && rate > 0.0) {
+                bail!("--rate must be a positive number of frames per second");
+            }
+            let m = Arc::new(load(&model)?);
+            let mut controller = excitation_controller(&m, &excitation)?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            let interval = ((1.0 / rate) / m.time_step).round().max(1.0) as u64;
+            let mut sim = Simulation::new(m.clone());
+            let rec = record(&mut sim, controller.as_mut(), duration, interval);
+            let sto = out.join("trajectory.sto");
+            let csv = out.join("trajectory.csv");
+            write_atomic(&sto, sto_string(&rec.table, &m.name, false).as_bytes())
+                .with_context(|| format!("cannot write {}", sto.display()))?;
+            write_atomic(&csv, csv_string(&rec.table).as_bytes())
+                .with_context(|| format!("cannot write {}", csv.display()))?;
+            let last = rec.table.rows.last().map_or(0.0, |r| r[0]);
+            println!(
+                "simulated {last:.3} s of `{}`: {} frames in {} and {}",
+                m.name,
+                rec.table.rows.len(),
+                sto.display(),
+                csv.display()
+            );
+            if let Some(e) = rec.error {
+                println!("stopped early: {e}");
+            }
+        }
+        Command::Bench {
+            model,
+            duration,
+            joints,
+            substeps,
+            json,
+        } => {
+            let mut m = load(&model)?;
+            if let Some(j) = joints {
+                m.joint_formulation = if j == "impulse" {
+                    JointFormulation::Impulse
+                } else {
+                    JointFormulation::Multibody
+                };
+            }
+            if let Some(s) = substeps {
+                if s == 0 {
+                    bail!("--substeps must be at least 1");
+                }
+                m.substeps = s;
+            }
+            let r = sts_opt::bench::run(Arc::new(m), duration);
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{}: {} joints, {} steps ({:.2} s simulated) in {:.3} s: {:.1} us/step, {:.1}x real time on one thread; max joint separation {:.3} mm",
+                    r.model,
+                    r.joints,
+                    r.steps,
+                    r.simulated_s,
+                    r.wall_s,
+                    r.us_per_step,
+                    r.realtime_factor,
+                    r.max_joint_separation_mm
+                );
+                if let Some(s) = r.stopped {
+                    println!("stopped early: {s}");
+                }
+            }
+        }
+    }
+    Ok(())
+}

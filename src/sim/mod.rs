@@ -1,0 +1,557 @@
+//! The physical simulation: rapier multibody skeleton, Hill muscles along their paths,
+//! Hunt–Crossley contacts, ligament limits, trunk actuators and passive prosthetic joints.
+//!
+//! One [`Simulation::step`] reads the state, asks a [`Controller`] for excitations and torques,
+//! advances muscles, applies every force, and steps rapier. All buffers are allocated when the
+//! simulation is built; the step allocates nothing.
+
+pub mod coords;
+pub mod world;
+
+use crate::contact::{self, PairProperties, Penetration};
+use crate::model::{DofKind, Model, Shape};
+use crate::muscle::{MuscleOutput, MuscleParams, MuscleState};
+use coords::{joint_torque, read_coordinates};
+use rapier3d_f64::na::{Isometry3, Point3, Vector3};
+use rapier3d_f64::prelude::PhysicsPipeline;
+use std::sync::Arc;
+use world::{World, is_joint_rotation, to_glam};
+
+/// What a controller commands for one step.
+pub trait Controller {
+    /// Writes muscle excitations (one per model muscle, clamped later to [u_min, 1]) and actuator
+    /// torques (Nm, one per model actuator) for the step that starts at `state.time`.
+    fn control(&mut self, state: &SimState, excitations: &mut [f64], torques: &mut [f64]);
+}
+
+/// Contact force output of one group (a foot or the seat), world frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ContactOutput {
+    /// Total force on the body in N.
+    pub force: Vector3<f64>,
+    /// Centre of pressure in m: contact points weighted by normal force (zero when unloaded).
+    pub cop: Vector3<f64>,
+}
+
+/// Everything observable about the simulation at one instant (SI units, rad).
+#[derive(Debug, Clone)]
+pub struct SimState {
+    /// Time in s.
+    pub time: f64,
+    /// Generalised coordinates per DoF (rad, m).
+    pub q: Vec<f64>,
+    /// Generalised velocities per DoF (rad/s, m/s).
+    pub qdot: Vec<f64>,
+    /// Body COM poses (world).
+    pub body_poses: Vec<Isometry3<f64>>,
+    /// Body COM linear velocities (world, m/s).
+    pub body_linvel: Vec<Vector3<f64>>,
+    /// Body angular velocities (world, rad/s).
+    pub body_angvel: Vec<Vector3<f64>>,
+    /// Whole-body centre of mass (m).
+    pub com: Vector3<f64>,
+    /// Whole-body COM velocity (m/s).
+    pub com_velocity: Vector3<f64>,
+    /// Muscle states from the last step.
+    pub muscles: Vec<MuscleOutput>,
+    /// Contact forces per group from the last step.
+    pub contacts: Vec<ContactOutput>,
+    /// Ligament limit torque per DoF from the last step (Nm; 0 inside the range).
+    pub limit_torques: Vec<f64>,
+    /// Actuator torques applied in the last step (Nm).
+    pub actuator_torques: Vec<f64>,
+    /// Passive spring–damper torques of the last step (Nm), one per passive joint.
+    pub passive_torques: Vec<f64>,
+}
+
+impl SimState {
+    fn new(model: &Model) -> Self {
+        let (nb, nd) = (model.bodies.len(), model.dofs.len());
+        Self {
+            time: 0.0,
+            q: vec![0.0; nd],
+            qdot: vec![0.0; nd],
+            body_poses: vec![Isometry3::identity(); nb],
+            body_linvel: vec![Vector3::zeros(); nb],
+            body_angvel: vec![Vector3::zeros(); nb],
+            com: Vector3::zeros(),
+            com_velocity: Vector3::zeros(),
+            muscles: vec![MuscleOutput::default(); model.muscles.len()],
+            contacts: vec![ContactOutput::default(); model.contact_groups.len()],
+            limit_torques: vec![0.0; nd],
+            actuator_torques: vec![0.0; model.actuators.len()],
+            passive_torques: vec![0.0; model.passive_joints.len()],
+        }
+    }
+}
+
+/// Why a simulation cannot continue.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// A state value became NaN or infinite.
+    #[error("simulation became non-finite at t = {time:.4} s ({what})")]
+    NonFinite {
+        /// Time in s.
+        time: f64,
+        /// Which quantity.
+        what: String,
+    },
+    /// rapier quarantined a body (its own non-finite guard).
+    #[error("rapier disabled a diverging body at t = {time:.4} s")]
+    Quarantined {
+        /// Time in s.
+        time: f64,
+    },
+}
+
+/// Per-contact precomputed data.
+#[derive(Debug, Clone)]
+struct ContactData {
+    ground: PairProperties,
+    chair: Option<PairProperties>,
+}
+
+/// A running simulation of one model.
+pub struct Simulation {
+    model: Arc<Model>,
+    world: World,
+    pipeline: PhysicsPipeline,
+    muscle_params: Vec<MuscleParams>,
+    muscle_states: Vec<MuscleState>,
+    contact_data: Vec<ContactData>,
+    state: SimState,
+    excitations: Vec<f64>,
+    torques: Vec<f64>,
+    joint_tau: Vec<f64>,
+    path_world: Vec<Vec<Point3<f64>>>,
+    contact_weights: Vec<f64>,
+    steps: u64,
+}
+
+impl Clone for Simulation {
+    fn clone(&self) -> Self {
+        Self {
+            model: self.model.clone(),
+            world: self.world.clone(),
+            pipeline: PhysicsPipeline::new(),
+            muscle_params: self.muscle_params.clone(),
+            muscle_states: self.muscle_states.clone(),
+            contact_data: self.contact_data.clone(),
+            state: self.state.clone(),
+            excitations: self.excitations.clone(),
+            torques: self.torques.clone(),
+            joint_tau: self.joint_tau.clone(),
+            path_world: self.path_world.clone(),
+            contact_weights: self.contact_weights.clone(),
+            steps: self.steps,
+        }
+    }
+}
+
+impl Simulation {
+    /// Builds the simulation at the model's initial pose, settled onto its supports when the model
+    /// asks for it, with muscles in static equilibrium at the initial activation.
+    pub fn new(model: Arc<Model>) -> Self {
+        let mut q = model.initial_coordinates();
+        if let Some((dof, search, load)) = model.settle {
+            q[dof] = settle_height(&model, &q, dof, search, load);
+        }
+        Self::at_pose(model, &q)
+    }
+
+    /// Builds the simulation at coordinates `q` (rad, m), zero velocity.
+    pub fn at_pose(model: Arc<Model>, q: &[f64]) -> Self {
+        let world = World::new(&model, q);
+        let muscle_params: Vec<MuscleParams> = model
+            .muscles
+            .iter()
+            .map(|m| MuscleParams::new(m, &model.muscle_dynamics))
+            .collect();
+        let material = |i: usize| &model.materials[i];
+        let contact_data = model
+            .contacts
+            .iter()
+            .map(|c| ContactData {
+                ground: PairProperties::combine(
+                    material(c.material),
+                    material(model.ground_material),
+                ),
+                chair: model
+                    .chair
+                    .as_ref()
+                    .map(|ch| PairProperties::combine(material(c.material), material(ch.material))),
+            })
+            .collect();
+        let path_world = model
+            .muscles
+            .iter()
+            .map(|m| vec![Point3::origin(); m.path.len()])
+            .collect();
+        let mut sim = Self {
+            state: SimState::new(&model),
+            excitations: vec![0.0; model.muscles.len()],
+            torques: vec![0.0; model.actuators.len()],
+            joint_tau: vec![0.0; model.dofs.len()],
+            muscle_states: Vec::with_capacity(model.muscles.len()),
+            muscle_params,
+            contact_data,
+            path_world,
+            contact_weights: vec![0.0; model.contact_groups.len()],
+            world,
+            pipeline: PhysicsPipeline::new(),
+            model,
+            steps: 0,
+        };
+        sim.read_state();
+        let a0 = sim.model.muscle_dynamics.initial_activation;
+        for m in 0..sim.model.muscles.len() {
+            let (l, v) = sim.mtu_length_velocity(m);
+            let st = MuscleState::equilibrium(&sim.muscle_params[m], a0, l);
+            sim.muscle_states.push(st);
+            let p = &sim.muscle_params[m];
+            let force = p.tendon_force_at(l, st.fibre_length);
+            sim.state.muscles[m] = MuscleOutput {
+                excitation: a0,
+                activation: a0,
+                fibre_length: st.fibre_length,
+                fibre_velocity: 0.0,
+                mtu_length: l,
+                mtu_velocity: v,
+                force: if p.rigid_tendon {
+                    p.fibre_force(a0, st.fibre_length, 0.0).0.max(0.0)
+                } else {
+                    force
+                },
+                active_fibre_force: p.fibre_force(a0, st.fibre_length, 0.0).1,
+                force_length: crate::muscle::active_force_length(
+                    st.fibre_length / p.optimal_length,
+                ),
+            };
+        }
+        sim.compute_contacts(false);
+        sim
+    }
+
+    /// The model being simulated.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The current state.
+    pub fn state(&self) -> &SimState {
+        &self.state
+    }
+
+    /// Number of steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Muscle state (activation, fibre length) per muscle.
+    pub fn muscle_states(&self) -> &[MuscleState] {
+        &self.muscle_states
+    }
+
+    fn read_state(&mut self) {
+        let s = &mut self.state;
+        self.world
+            .read_bodies(&mut s.body_poses, &mut s.body_linvel, &mut s.body_angvel);
+        read_coordinates(
+            &self.model,
+            &s.body_poses,
+            &s.body_linvel,
+            &s.body_angvel,
+            &mut s.q,
+            &mut s.qdot,
+        );
+        let total = self.model.total_mass();
+        let mut com = Vector3::zeros();
+        let mut vel = Vector3::zeros();
+        for (i, b) in self.model.bodies.iter().enumerate() {
+            com += s.body_poses[i].translation.vector * b.mass;
+            vel += s.body_linvel[i] * b.mass;
+        }
+        s.com = com / total;
+        s.com_velocity = vel / total;
+        for (m, muscle) in self.model.muscles.iter().enumerate() {
+            for (k, p) in muscle.path.iter().enumerate() {
+                self.path_world[m][k] = s.body_poses[p.body] * Point3::from(p.pos);
+            }
+        }
+    }
+
+    fn point_velocity(&self, body: usize, point: &Point3<f64>) -> Vector3<f64> {
+        let s = &self.state;
+        s.body_linvel[body]
+            + s.body_angvel[body].cross(&(point.coords - s.body_poses[body].translation.vector))
+    }
+
+    /// MTU length (m) and lengthening velocity (m/s) of muscle `m` in the current state.
+    fn mtu_length_velocity(&self, m: usize) -> (f64, f64) {
+        let path = &self.model.muscles[m].path;
+        let pts = &self.path_world[m];
+        let (mut length, mut velocity) = (0.0, 0.0);
+        for k in 0..pts.len() - 1 {
+            let d = pts[k + 1] - pts[k];
+            let len = d.norm();
+            length += len;
+            if path[k].body != path[k + 1].body && len > 1e-12 {
+                let dv = self.point_velocity(path[k + 1].body, &pts[k + 1])
+                    - self.point_velocity(path[k].body, &pts[k]);
+                velocity += dv.dot(&d) / len;
+            }
+        }
+        (length, velocity)
+    }
+
+    /// Contact forces of the current state; with `apply`, also adds them to the bodies.
+    fn compute_contacts(&mut self, apply: bool) {
+        for g in self.state.contacts.iter_mut() {
+            *g = ContactOutput::default();
+        }
+        self.contact_weights.fill(0.0);
+        let v_t = self.model.friction_transition_velocity;
+        for (ci, c) in self.model.contacts.iter().enumerate() {
+            let pose = self.state.body_poses[c.body];
+            let centre = pose * Point3::from(c.pos);
+            let (ends, n) = match c.shape {
+                Shape::Sphere { .. } => ([centre, centre], 1),
+                Shape::Capsule {
+                    half_length, axis, ..
+                } => {
+                    let a = pose.rotation * axis * half_length;
+                    ([centre - a, centre + a], 2)
+                }
+            };
+            let radius = c.shape.radius();
+            for end in ends.iter().take(n) {
+                let data = &self.contact_data[ci];
+                let tests: [(Option<Penetration>, Option<&PairProperties>); 2] = [
+                    (
+                        contact::sphere_ground(&end.coords, radius),
+                        Some(&data.ground),
+                    ),
+                    (
+                        self.model
+                            .chair
+                            .as_ref()
+                            .and_then(|ch| contact::sphere_box(&end.coords, radius, ch)),
+                        data.chair.as_ref(),
+                    ),
+                ];
+                for (pen, props) in tests {
+                    let (Some(pen), Some(props)) = (pen, props) else {
+                        continue;
+                    };
+                    let point = Point3::from(pen.point);
+                    let v = self.point_velocity(c.body, &point);
+                    let f = contact::contact_force(props, radius, &pen, &v, v_t);
+                    let g = &mut self.state.contacts[c.group];
+                    g.force += f;
+                    let fn_ = f.dot(&pen.normal).max(0.0);
+                    g.cop += pen.point * fn_;
+                    self.contact_weights[c.group] += fn_;
+                    if apply {
+                        let rb = &mut self.world.bodies[self.world.handles[c.body]];
+                        let arm = pen.point - pose.translation.vector;
+                        rb.add_force(to_glam(&f), false);
+                        rb.add_torque(to_glam(&arm.cross(&f)), false);
+                    }
+                }
+            }
+        }
+        for (g, &w) in self.state.contacts.iter_mut().zip(&self.contact_weights) {
+            g.cop = if w > 0.0 { g.cop / w } else { Vector3::zeros() };
+        }
+    }
+
+    /// Advances the simulation by one time step.
+    pub fn step(&mut self, controller: &mut dyn Controller) -> Result<(), SimError> {
+        let dt = self.model.time_step;
+        controller.control(&self.state, &mut self.excitations, &mut self.torques);
+        for (_, rb) in self.world.bodies.iter_mut() {
+            rb.reset_forces(false);
+            rb.reset_torques(false);
+        }
+        self.apply_muscles(dt);
+        self.compute_contacts(true);
+        self.apply_joint_torques();
+        let w = &mut self.world;
+        self.pipeline.step(
+            w.gravity,
+            &w.params,
+            &mut w.islands,
+            &mut w.broad_phase,
+            &mut w.narrow_phase,
+            &mut w.bodies,
+            &mut w.colliders,
+            &mut w.impulse_joints,
+            &mut w.multibody_joints,
+            &mut w.soft_bodies,
+            &mut w.ccd,
+            &(),
+            &(),
+        );
+        self.steps += 1;
+        self.state.time = self.steps as f64 * dt;
+        if !self.pipeline.quarantine().is_empty() {
+            return Err(SimError::Quarantined {
+                time: self.state.time,
+            });
+        }
+        self.read_state();
+        self.check_finite()
+    }
+
+    fn check_finite(&self) -> Result<(), SimError> {
+        let s = &self.state;
+        let bad = |what: &str| {
+            Err(SimError::NonFinite {
+                time: s.time,
+                what: what.to_string(),
+            })
+        };
+        if !s.q.iter().chain(&s.qdot).all(|v| v.is_finite()) {
+            return bad("joint coordinates");
+        }
+        if !s
+            .muscles
+            .iter()
+            .all(|m| m.force.is_finite() && m.fibre_length.is_finite())
+        {
+            return bad("muscle state");
+        }
+        Ok(())
+    }
+
+    fn apply_muscles(&mut self, dt: f64) {
+        let md = &self.model.muscle_dynamics;
+        for m in 0..self.model.muscles.len() {
+            let (l, v) = self.mtu_length_velocity(m);
+            let out = self.muscle_states[m].step(
+                &self.muscle_params[m],
+                md,
+                self.excitations[m],
+                l,
+                v,
+                dt,
+            );
+            self.state.muscles[m] = out;
+            if out.force <= 0.0 {
+                continue;
+            }
+            let path = &self.model.muscles[m].path;
+            let pts = &self.path_world[m];
+            for k in 0..pts.len() - 1 {
+                let (a, b) = (path[k].body, path[k + 1].body);
+                if a == b {
+                    continue;
+                }
+                let d = pts[k + 1] - pts[k];
+                let len = d.norm();
+                if len < 1e-12 {
+                    continue;
+                }
+                let f = d * (out.force / len);
+                for (body, point, force) in [(a, pts[k], f), (b, pts[k + 1], -f)] {
+                    let arm = point.coords - self.state.body_poses[body].translation.vector;
+                    let rb = &mut self.world.bodies[self.world.handles[body]];
+                    rb.add_force(to_glam(&force), false);
+                    rb.add_torque(to_glam(&arm.cross(&force)), false);
+                }
+            }
+        }
+    }
+
+    /// Ligament limits, actuators and (for impulse joints) passive springs and dampers, as
+    /// generalised torques mapped to joint torque pairs.
+    fn apply_joint_torques(&mut self) {
+        let model = &self.model;
+        let s = &mut self.state;
+        let tau = &mut self.joint_tau;
+        tau.fill(0.0);
+        for (d, dof) in model.dofs.iter().enumerate() {
+            s.limit_torques[d] = 0.0;
+            if dof.kind != DofKind::Rotation {
+                continue;
+            }
+            if let Some((lo, hi)) = dof.range {
+                let excursion = if s.q[d] > hi {
+                    s.q[d] - hi
+                } else if s.q[d] < lo {
+                    s.q[d] - lo
+                } else {
+                    0.0
+                };
+                if excursion != 0.0 {
+                    let limit = -dof.limit_stiffness
+                        * excursion
+                        * (1.0 + dof.limit_damping * s.qdot[d] * excursion.signum()).max(0.0);
+                    s.limit_torques[d] = limit;
+                    tau[d] += limit;
+                }
+            }
+        }
+        for (a, act) in model.actuators.iter().enumerate() {
+            let t = self.torques[a].clamp(-act.max_torque, act.max_torque);
+            s.actuator_torques[a] = t;
+            tau[act.dof] += t;
+        }
+        let explicit_passive = self.world.formulation == crate::model::JointFormulation::Impulse;
+        for (p, pj) in model.passive_joints.iter().enumerate() {
+            let t = -pj.stiffness * (s.q[pj.dof] - pj.rest_angle) - pj.damping * s.qdot[pj.dof];
+            s.passive_torques[p] = t;
+            if explicit_passive {
+                tau[pj.dof] += t;
+            }
+        }
+        if explicit_passive {
+            for (d, dof) in model.dofs.iter().enumerate() {
+                if is_joint_rotation(model, d) {
+                    tau[d] -= dof.damping * s.qdot[d];
+                }
+            }
+        }
+        for (j, joint) in model.joints.iter().enumerate() {
+            let Some(parent) = joint.parent else { continue };
+            if joint.dofs.iter().all(|&d| tau[d] == 0.0) {
+                continue;
+            }
+            let t = joint_torque(model, j, &s.body_poses[parent], &s.q, tau);
+            let t = to_glam(&t);
+            self.world.bodies[self.world.handles[joint.child]].add_torque(t, false);
+            self.world.bodies[self.world.handles[parent]].add_torque(-t, false);
+        }
+    }
+}
+
+/// Vertical force (N) the contacts carry with the body static at coordinates `q`.
+pub fn static_support_force(model: &Arc<Model>, q: &[f64]) -> f64 {
+    let mut sim = Simulation::at_pose(model.clone(), q);
+    sim.compute_contacts(false);
+    sim.state.contacts.iter().map(|c| c.force.y).sum()
+}
+
+/// SCONE's `initial_load`: bisection on one translational DoF so that the static contact forces
+/// carry `load` × body weight. Returns the DoF value (m).
+pub fn settle_height(
+    model: &Arc<Model>,
+    q: &[f64],
+    dof: usize,
+    search: (f64, f64),
+    load: f64,
+) -> f64 {
+    let target = load * model.weight();
+    let mut qq = q.to_vec();
+    let (mut lo, mut hi) = (q[dof] + search.0, q[dof] + search.1);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        qq[dof] = mid;
+        if static_support_force(model, &qq) > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}

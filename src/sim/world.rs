@@ -1,0 +1,274 @@
+//! The rapier world built from a [`Model`]: bodies, joints (multibody or impulse), and the
+//! read-out of body poses and velocities. Everything here is plain, cloneable data, so a template
+//! world can be cloned per evaluation.
+
+use crate::model::kinematics::{body_poses, joint_rotation};
+use crate::model::{DofKind, JointFormulation, JointKind, Model};
+use rapier3d_f64::math::{Pose, Rotation, Vector};
+use rapier3d_f64::na::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use rapier3d_f64::prelude::*;
+
+/// All rapier state sets, cloneable as one value.
+#[derive(Clone)]
+pub struct World {
+    /// Solver settings (time step, substeps).
+    pub params: IntegrationParameters,
+    /// Island bookkeeping.
+    pub islands: IslandManager,
+    /// Broad phase (unused: no colliders).
+    pub broad_phase: BroadPhaseBvh,
+    /// Narrow phase (unused: no colliders).
+    pub narrow_phase: NarrowPhase,
+    /// Rigid bodies, one per model body.
+    pub bodies: RigidBodySet,
+    /// Colliders (none: contacts are computed by hand).
+    pub colliders: ColliderSet,
+    /// Impulse joints (impulse formulation).
+    pub impulse_joints: ImpulseJointSet,
+    /// Multibody joints (multibody formulation).
+    pub multibody_joints: MultibodyJointSet,
+    /// Soft bodies (none).
+    pub soft_bodies: SoftBodySet,
+    /// Continuous collision detection (unused).
+    pub ccd: CCDSolver,
+    /// Gravity vector in m/s².
+    pub gravity: Vector,
+    /// rapier handle of each model body.
+    pub handles: Vec<RigidBodyHandle>,
+    /// Multibody link id of each model body (multibody formulation).
+    pub links: Vec<usize>,
+    /// Offset of each model DoF in the multibody's generalised velocity (multibody formulation).
+    pub assembly: Vec<usize>,
+    /// Which formulation this world uses.
+    pub formulation: JointFormulation,
+}
+
+/// Converts a nalgebra vector to rapier's glam vector.
+pub fn to_glam(v: &Vector3<f64>) -> Vector {
+    Vector::new(v.x, v.y, v.z)
+}
+
+/// Converts a rapier glam vector to nalgebra.
+pub fn to_na(v: Vector) -> Vector3<f64> {
+    Vector3::new(v.x, v.y, v.z)
+}
+
+fn pose_to_na(p: &Pose) -> Isometry3<f64> {
+    let r = p.rotation;
+    Isometry3::from_parts(
+        Translation3::new(p.translation.x, p.translation.y, p.translation.z),
+        UnitQuaternion::new_unchecked(Quaternion::new(r.w, r.x, r.y, r.z)),
+    )
+}
+
+fn pose_to_glam(p: &Isometry3<f64>) -> Pose {
+    let q = p.rotation.quaternion();
+    Pose::from_parts(
+        to_glam(&p.translation.vector),
+        Rotation::from_xyzw(q.i, q.j, q.k, q.w),
+    )
+}
+
+impl World {
+    /// Builds the world for `model` at coordinates `q` (rad, m) with zero velocity.
+    pub fn new(model: &Model, q: &[f64]) -> Self {
+        let params = IntegrationParameters {
+            dt: model.time_step,
+            num_solver_iterations: model.substeps,
+            ..Default::default()
+        };
+        let mut world = World {
+            params,
+            islands: IslandManager::new(),
+            broad_phase: BroadPhaseBvh::new(),
+            narrow_phase: NarrowPhase::new(),
+            bodies: RigidBodySet::new(),
+            colliders: ColliderSet::new(),
+            impulse_joints: ImpulseJointSet::new(),
+            multibody_joints: MultibodyJointSet::new(),
+            soft_bodies: SoftBodySet::new(),
+            ccd: CCDSolver::new(),
+            gravity: Vector::new(0.0, -model.gravity, 0.0),
+            handles: Vec::new(),
+            links: Vec::new(),
+            assembly: vec![0; model.dofs.len()],
+            formulation: model.joint_formulation,
+        };
+        let poses = body_poses(model, q);
+        for (b, pose) in model.bodies.iter().zip(&poses) {
+            let rb = RigidBodyBuilder::dynamic()
+                .pose(pose_to_glam(pose))
+                .additional_mass_properties(MassProperties::new(
+                    Vector::ZERO,
+                    b.mass,
+                    to_glam(&b.inertia),
+                ))
+                .can_sleep(false)
+                .build();
+            world.handles.push(world.bodies.insert(rb));
+        }
+        for joint in model.joints.iter().filter(|j| j.kind != JointKind::Free) {
+            let parent = world.handles[joint.parent.expect("non-root joints have a parent")];
+            let child = world.handles[joint.child];
+            let (a1, a2) = (to_glam(&joint.pos_in_parent), to_glam(&joint.pos_in_child));
+            let generic: GenericJoint = match joint.kind {
+                JointKind::Spherical => SphericalJointBuilder::new()
+                    .local_anchor1(a1)
+                    .local_anchor2(a2)
+                    .contacts_enabled(false)
+                    .into(),
+                _ => RevoluteJointBuilder::new(to_glam(&model.dofs[joint.dofs[0]].axis))
+                    .local_anchor1(a1)
+                    .local_anchor2(a2)
+                    .contacts_enabled(false)
+                    .into(),
+            };
+            match model.joint_formulation {
+                JointFormulation::Multibody => {
+                    world
+                        .multibody_joints
+                        .insert(parent, child, generic, true)
+                        .expect("validated joint graph is a tree");
+                }
+                JointFormulation::Impulse => {
+                    world.impulse_joints.insert(parent, child, generic, true);
+                }
+            }
+        }
+        if model.joint_formulation == JointFormulation::Multibody {
+            world.configure_multibody(model, q);
+        }
+        world
+    }
+
+    fn configure_multibody(&mut self, model: &Model, q: &[f64]) {
+        let root = self.handles[model.joints[0].child];
+        let link = *self
+            .multibody_joints
+            .rigid_body_link(root)
+            .expect("root is in the multibody");
+        let mb = self
+            .multibody_joints
+            .get_multibody_mut(link.multibody)
+            .expect("multibody exists");
+        mb.set_self_contacts_enabled(false);
+        self.links = self
+            .handles
+            .iter()
+            .map(|&h| {
+                self.multibody_joints
+                    .rigid_body_link(h)
+                    .expect("every body is a link")
+                    .id
+            })
+            .collect();
+        let mb = self
+            .multibody_joints
+            .get_multibody_mut(link.multibody)
+            .expect("multibody exists");
+        let mut displacement = vec![0.0; mb.ndofs()];
+        for (j, joint) in model.joints.iter().enumerate() {
+            let lk = mb.link(self.links[joint.child]).expect("link exists");
+            let asm = lk.assembly_id();
+            match joint.kind {
+                JointKind::Free => {
+                    for (k, &d) in joint.dofs.iter().enumerate() {
+                        self.assembly[d] = asm + k;
+                    }
+                }
+                JointKind::Spherical => {
+                    let rot = joint_rotation(model, j, q).scaled_axis();
+                    for (k, &d) in joint.dofs.iter().enumerate() {
+                        self.assembly[d] = asm + k;
+                        displacement[asm + k] = rot[k];
+                    }
+                }
+                JointKind::Revolute => {
+                    self.assembly[joint.dofs[0]] = asm;
+                    displacement[asm] = q[joint.dofs[0]];
+                }
+            }
+        }
+        mb.apply_displacements(&displacement);
+        mb.damping_mut().fill(0.0);
+        for (d, dof) in model.dofs.iter().enumerate() {
+            if model.joints[dof.joint].kind != JointKind::Free {
+                mb.damping_mut()[self.assembly[d]] = dof.damping;
+            }
+        }
+        for p in &model.passive_joints {
+            let id = self.links[model.joints[model.dofs[p.dof].joint].child];
+            mb.damping_mut()[self.assembly[p.dof]] += p.damping;
+            mb.link_mut(id)
+                .expect("link exists")
+                .joint
+                .set_spring(3, p.stiffness, p.rest_angle);
+        }
+        mb.forward_kinematics(&self.bodies, true);
+        mb.update_rigid_bodies(&mut self.bodies, true);
+    }
+
+    /// Reads every body's COM pose and twist (linear COM velocity, angular velocity; world) into
+    /// the given buffers.
+    pub fn read_bodies(
+        &self,
+        poses: &mut [Isometry3<f64>],
+        linvel: &mut [Vector3<f64>],
+        angvel: &mut [Vector3<f64>],
+    ) {
+        match self.formulation {
+            JointFormulation::Multibody => {
+                let link = self.multibody_joints.rigid_body_link(self.handles[0]);
+                let mb = link
+                    .and_then(|l| self.multibody_joints.get_multibody(l.multibody))
+                    .expect("multibody exists");
+                let qd = mb.generalized_velocity();
+                for (i, &id) in self.links.iter().enumerate() {
+                    let lk = mb.link(id).expect("link exists");
+                    poses[i] = pose_to_na(lk.local_to_world());
+                    let twist = mb.body_jacobian(id) * qd;
+                    linvel[i] = Vector3::new(twist[0], twist[1], twist[2]);
+                    angvel[i] = Vector3::new(twist[3], twist[4], twist[5]);
+                }
+            }
+            JointFormulation::Impulse => {
+                for (i, &h) in self.handles.iter().enumerate() {
+                    let rb = &self.bodies[h];
+                    poses[i] = pose_to_na(rb.position());
+                    linvel[i] = to_na(rb.linvel());
+                    angvel[i] = to_na(rb.angvel());
+                }
+            }
+        }
+    }
+
+    /// Sets every body's velocity to zero.
+    pub fn zero_velocities(&mut self) {
+        match self.formulation {
+            JointFormulation::Multibody => {
+                let link = *self
+                    .multibody_joints
+                    .rigid_body_link(self.handles[0])
+                    .expect("root link");
+                let mb = self
+                    .multibody_joints
+                    .get_multibody_mut(link.multibody)
+                    .expect("multibody");
+                mb.generalized_velocity_mut().fill(0.0);
+            }
+            JointFormulation::Impulse => {
+                for &h in &self.handles {
+                    let rb = &mut self.bodies[h];
+                    rb.set_linvel(Vector::ZERO, true);
+                    rb.set_angvel(Vector::ZERO, true);
+                }
+            }
+        }
+    }
+}
+
+/// Whether a DoF is a rotation of a non-root joint (the ones that carry joint torques).
+pub fn is_joint_rotation(model: &Model, dof: usize) -> bool {
+    model.dofs[dof].kind == DofKind::Rotation
+        && model.joints[model.dofs[dof].joint].kind != JointKind::Free
+}
