@@ -3,7 +3,7 @@
 
 use crate::model::{JointKind, Model};
 use crate::sim::{Controller, SimState, Simulation};
-use rapier3d_f64::na::Point3;
+use rapier3d_f64::na::{Isometry3, Point3};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
@@ -69,7 +69,10 @@ pub fn joint_separation(model: &Model, state: &SimState) -> f64 {
         .iter()
         .filter(|j| j.kind != JointKind::Free)
         .map(|j| {
-            let p = state.body_poses[j.parent.unwrap_or(0)] * Point3::from(j.pos_in_parent);
+            let parent = j
+                .parent
+                .map_or(Isometry3::identity(), |p| state.body_poses[p]);
+            let p = parent * Point3::from(j.pos_in_parent);
             let c = state.body_poses[j.child] * Point3::from(j.pos_in_child);
             (p - c).norm()
         })

@@ -246,9 +246,7 @@ pub fn parse_table(text: &str, path: &str) -> Result<Table, TableError> {
         if let Some(prev) = rows.last().map(|r: &Vec<f64>| r[0])
             && row[0] < prev
         {
-            {
-                return Err(err(i + 1, "time must not decrease".into()));
-            }
+            return Err(err(i + 1, "time must not decrease".into()));
         }
         rows.push(row);
     }

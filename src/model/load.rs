@@ -862,12 +862,10 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         if let Some(ch) = child
             && let Some(prev) = parent_of.insert(ch, ji)
         {
-            {
-                c.error(o, format!(
+            c.error(o, format!(
                     "{what}: body `{}` already has parent joint `{}`; the joint graph must be a tree (one parent per body)",
                     j.child, s.joints[prev].name
                 ));
-            }
         }
         c.finite(o, "pos_in_parent", &what, &j.pos_in_parent);
         c.finite(o, "pos_in_child", &what, &j.pos_in_child);
@@ -932,11 +930,11 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
             (true, 3, 3) if j.dofs[..3].iter().all(|x| x.kind == DofKind::Translation) => {
                 JointKind::Free
             }
-            (false, 3, 0) => JointKind::Spherical,
-            (false, 1, 0) => JointKind::Revolute,
+            (_, 3, 0) => JointKind::Spherical,
+            (_, 1, 0) => JointKind::Revolute,
             _ => {
                 c.error(sources.field(o, "dofs"), format!(
-                    "{what}: unsupported DoFs; expected 1 rotation (hinge) or 3 rotations (ball) for a joint between bodies, and 3 translations followed by 3 rotations for the root joint from ground"
+                    "{what}: unsupported DoFs; expected 1 rotation (hinge) or 3 rotations (ball), or for a free root joint from ground 3 translations followed by 3 rotations"
                 ));
                 JointKind::Revolute
             }
@@ -962,11 +960,12 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
             if let Some((lo, hi)) = dof.range
                 && (!(lo.is_finite() && hi.is_finite()) || lo > hi)
             {
-                {
-                    c.error(sources.field(at, "range"), format!(
+                c.error(
+                    sources.field(at, "range"),
+                    format!(
                         "{dwhat}: `range` must be (min, max) with min <= max, found ({lo}, {hi})"
-                    ));
-                }
+                    ),
+                );
             }
             let limit_stiffness = dof.limit_stiffness.unwrap_or(s.ligaments.stiffness);
             let limit_damping = dof.limit_damping.unwrap_or(s.ligaments.damping);

@@ -107,8 +107,13 @@ impl World {
                 .build();
             world.handles.push(world.bodies.insert(rb));
         }
+        let mut anchor = None;
         for joint in model.joints.iter().filter(|j| j.kind != JointKind::Free) {
-            let parent = world.handles[joint.parent.expect("non-root joints have a parent")];
+            let parent = match joint.parent {
+                Some(p) => world.handles[p],
+                None => *anchor
+                    .get_or_insert_with(|| world.bodies.insert(RigidBodyBuilder::fixed().build())),
+            };
             let child = world.handles[joint.child];
             let (a1, a2) = (to_glam(&joint.pos_in_parent), to_glam(&joint.pos_in_child));
             let generic: GenericJoint = match joint.kind {
@@ -135,7 +140,10 @@ impl World {
                 }
             }
         }
-        if model.joint_formulation == JointFormulation::Multibody {
+        if model.joints.len() == 1 && model.joints[0].kind == JointKind::Free {
+            // A single free body has no joints: a plain rigid body.
+            world.formulation = JointFormulation::Impulse;
+        } else if model.joint_formulation == JointFormulation::Multibody {
             world.configure_multibody(model, q);
         }
         world

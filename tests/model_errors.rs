@@ -1,0 +1,211 @@
+//! Every model-file error class gives its message with file, line and column; nothing panics.
+
+use std::path::PathBuf;
+use sts_opt::model::load::{Severity, load_model};
+
+fn base_text() -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenarios/models/baseline.ron"
+    ))
+    .unwrap()
+}
+
+fn write(name: &str, text: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("sts-opt-model-errors-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Loads a variant of the baseline with `from` replaced by `to`; returns the error text.
+fn error_for(name: &str, from: &str, to: &str) -> String {
+    let text = base_text();
+    assert!(text.contains(from), "test setup: `{from}` not in baseline");
+    let p = write(name, &text.replacen(from, to, 1));
+    match load_model(&p) {
+        Ok(_) => panic!("{name}: loaded without error"),
+        Err(e) => {
+            assert!(e.diagnostics.iter().any(|d| d.severity == Severity::Error));
+            e.to_string()
+        }
+    }
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines().position(|l| l.contains(needle)).unwrap() + 1
+}
+
+#[test]
+fn unknown_body_in_a_path_point() {
+    let e = error_for(
+        "path.ron",
+        "(\"femur_r\", (0.029, -0.0224, 0.031))",
+        "(\"femr_r\", (0.029, -0.0224, 0.031))",
+    );
+    assert!(
+        e.contains("muscle `vasti_r` path point: unknown body `femr_r`"),
+        "{e}"
+    );
+    let line = line_of(&base_text(), "(\"femur_r\", (0.029, -0.0224, 0.031))");
+    assert!(e.contains(&format!("path.ron:{line}:")), "{e}");
+}
+
+#[test]
+fn duplicate_names() {
+    let e = error_for("dup.ron", "(name: \"iliacus_r\"", "(name: \"psoas_r\"");
+    assert!(e.contains("duplicate muscle name `psoas_r`"), "{e}");
+    let e = error_for(
+        "dupbody.ron",
+        "(name: \"lumbar\", mass",
+        "(name: \"pelvis\", mass",
+    );
+    assert!(e.contains("duplicate body name `pelvis`"), "{e}");
+    let e = error_for(
+        "dupdof.ron",
+        "(name: \"lumbar_bending\"",
+        "(name: \"lumbar_extension\"",
+    );
+    assert!(e.contains("duplicate DoF name `lumbar_extension`"), "{e}");
+}
+
+#[test]
+fn non_positive_mass_inertia_and_optimal_length() {
+    let e = error_for("mass.ron", "mass: 11.777", "mass: -1.0");
+    assert!(
+        e.contains("body `pelvis`: `mass` must be a positive number of kg, found -1"),
+        "{e}"
+    );
+    assert!(
+        e.contains(&format!(
+            "mass.ron:{}:",
+            line_of(&base_text(), "mass: 11.777")
+        )),
+        "{e}"
+    );
+    let e = error_for(
+        "inertia.ron",
+        "inertia: (0.1028, 0.0871, 0.0579)",
+        "inertia: (0.1028, 0, 0.0579)",
+    );
+    assert!(
+        e.contains("body `pelvis`: `inertia` must be a positive number of kg·m², found 0"),
+        "{e}"
+    );
+    let e = error_for(
+        "lopt.ron",
+        "optimal_fibre_length: 0.0993",
+        "optimal_fibre_length: 0",
+    );
+    assert!(
+        e.contains("muscle `vasti_r`: `optimal_fibre_length` must be a positive number of m"),
+        "{e}"
+    );
+}
+
+#[test]
+fn nan_values() {
+    let e = error_for(
+        "nan.ron",
+        "max_isometric_force: 4530",
+        "max_isometric_force: NaN",
+    );
+    assert!(
+        e.contains("`max_isometric_force` must be a positive number of N, found NaN"),
+        "{e}"
+    );
+}
+
+#[test]
+fn joint_graph_must_be_a_tree() {
+    let e = error_for(
+        "tree.ron",
+        "name: \"thorax\", parent: \"lumbar\"",
+        "name: \"thorax\", parent: \"thorax\"",
+    );
+    assert!(
+        e.contains("not connected to ground") && e.contains("not a tree"),
+        "{e}"
+    );
+    let e = error_for(
+        "twoparents.ron",
+        "name: \"thorax\", parent: \"lumbar\", child: \"thorax\"",
+        "name: \"thorax\", parent: \"lumbar\", child: \"lumbar\"",
+    );
+    assert!(e.contains("already has parent joint"), "{e}");
+}
+
+#[test]
+fn unknown_dof_in_the_initial_pose() {
+    let e = error_for("pose.ron", "\"pelvis_tilt\": 0.44", "\"pelvis_tlt\": 0.44");
+    assert!(e.contains("initial_pose: unknown DoF `pelvis_tlt`"), "{e}");
+}
+
+#[test]
+fn syntax_errors_carry_ron_positions() {
+    let text = base_text();
+    let e = error_for("syntax.ron", "mass: 11.777,", "mass: 11.777,,");
+    let line = line_of(&text, "mass: 11.777");
+    assert!(e.contains(&format!("syntax.ron:{line}:")), "{e}");
+    let e = error_for("field.ron", "mass: 11.777", "weight: 11.777");
+    assert!(e.contains("weight"), "{e}");
+}
+
+#[test]
+fn doubtful_data_warns_but_loads() {
+    let text = base_text().replacen("tendon_slack_length: 0.25,", "tendon_slack_length: 2.5,", 1);
+    let p = write("warn.ron", &text);
+    let loaded = load_model(&p).expect("warnings do not stop loading");
+    let w: Vec<String> = loaded.warnings.iter().map(|d| d.to_string()).collect();
+    assert!(
+        w.iter()
+            .any(|w| w.contains("muscle `soleus_r`") && w.contains("slack")),
+        "{w:?}"
+    );
+    assert!(
+        w.iter()
+            .any(|w| w.contains("body `lumbar`") && w.contains("exceeds the sum")),
+        "{w:?}"
+    );
+    assert!(w.iter().all(|w| w.contains("warning")));
+}
+
+#[test]
+fn patch_errors_point_into_the_patch_file() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/models/baseline.ron");
+    let text =
+        format!("ModelPatch(base: \"{dir}\", name: \"x\",\n  remove_muscles: [\"vasti_x\"])\n");
+    let p = write("patch.ron", &text);
+    let e = load_model(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("patch.ron:2:") && e.contains("unknown muscle `vasti_x`"),
+        "{e}"
+    );
+}
+
+#[test]
+fn garbage_never_panics() {
+    let text = base_text();
+    let mut cases: Vec<String> = vec![
+        String::new(),
+        "Model(".into(),
+        "\u{0}\u{1}".into(),
+        "ModelPatch(base: \"nope.ron\", name: \"x\")".into(),
+    ];
+    for cut in (0..text.len()).step_by(997) {
+        if text.is_char_boundary(cut) {
+            cases.push(text[..cut].to_string());
+        }
+    }
+    for (i, c) in cases.iter().enumerate() {
+        let p = write(&format!("garbage{i}.ron"), c);
+        assert!(load_model(&p).is_err(), "case {i} loaded");
+    }
+    assert!(
+        load_model(std::path::Path::new("/nonexistent/model.ron"))
+            .unwrap_err()
+            .to_string()
+            .contains("cannot read")
+    );
+}

@@ -1,0 +1,236 @@
+//! Physics checks against analytic results.
+
+mod common;
+
+use common::{HoldController, model};
+use sts_opt::controller::ConstantExcitation;
+use sts_opt::model::JointFormulation;
+use sts_opt::sim::Simulation;
+
+#[test]
+fn free_body_falls_along_the_analytic_parabola() {
+    let m = model("tests/data/free_body.ron");
+    let mut sim = Simulation::new(m.clone());
+    let mut c = ConstantExcitation::uniform(&m, 0.0);
+    let ty = m.dof_index("box_ty").unwrap();
+    let (g, dt) = (m.gravity, m.time_step);
+    for _ in 0..1000 {
+        sim.step(&mut c).unwrap();
+    }
+    let t = sim.state().time;
+    let y = sim.state().q[ty];
+    let analytic = 10.0 - 0.5 * g * t * t;
+    // Semi-implicit Euler lands g·dt·t/2 below the parabola after time t; allow 10 % above that.
+    let bound = 0.55 * g * dt * t;
+    assert!(
+        (y - analytic).abs() <= bound,
+        "y {y} vs analytic {analytic} (bound {bound})"
+    );
+    assert!(
+        (sim.state().qdot[ty] + g * t).abs() < 1e-9,
+        "velocity {}",
+        sim.state().qdot[ty]
+    );
+    let tx = m.dof_index("box_tx").unwrap();
+    assert!(sim.state().q[tx].abs() < 1e-12, "no horizontal drift");
+}
+
+/// Period of a physical pendulum with amplitude `theta0`: T = 4·√(I/(m g L))·K(sin(θ0/2)).
+fn pendulum_period(i_pivot: f64, mgl: f64, theta0: f64) -> f64 {
+    let k = (theta0 / 2.0).sin();
+    let (mut a, mut b) = (1.0f64, (1.0 - k * k).sqrt());
+    for _ in 0..30 {
+        let (an, bn) = (0.5 * (a + b), (a * b).sqrt());
+        a = an;
+        b = bn;
+    }
+    let big_k = std::f64::consts::PI / (2.0 * a);
+    4.0 * (i_pivot / mgl).sqrt() * big_k
+}
+
+fn pendulum_run(formulation: JointFormulation) -> (f64, f64, f64) {
+    let mut mm = (*model("tests/data/pendulum.ron")).clone();
+    mm.joint_formulation = formulation;
+    let m = std::sync::Arc::new(mm);
+    let mut sim = Simulation::new(m.clone());
+    let mut c = ConstantExcitation::uniform(&m, 0.0);
+    let (mass, l, g) = (1.5, 1.0, m.gravity);
+    let i_pivot = 0.02 + mass * l * l;
+    let energy = |q: f64, qd: f64| 0.5 * i_pivot * qd * qd + mass * g * l * (1.0 - q.cos());
+    let e0 = energy(sim.state().q[0], sim.state().qdot[0]);
+    let mut crossings = Vec::new();
+    let mut prev = sim.state().q[0];
+    let mut max_energy_error: f64 = 0.0;
+    while sim.state().time < 10.0 {
+        sim.step(&mut c).unwrap();
+        let (q, qd, t) = (sim.state().q[0], sim.state().qdot[0], sim.state().time);
+        if prev > 0.0 && q <= 0.0 {
+            crossings.push(t - m.time_step * q / (q - prev));
+        }
+        prev = q;
+        max_energy_error = max_energy_error.max((energy(q, qd) - e0).abs() / e0);
+    }
+    let periods = (crossings.len() - 1) as f64;
+    let period = (crossings[crossings.len() - 1] - crossings[0]) / periods;
+    (
+        period,
+        pendulum_period(i_pivot, mass * g * l, 0.3),
+        max_energy_error,
+    )
+}
+
+#[test]
+fn pendulum_period_and_energy_over_ten_seconds() {
+    for formulation in [JointFormulation::Multibody, JointFormulation::Impulse] {
+        let (period, analytic, energy_error) = pendulum_run(formulation);
+        // Tolerances: period within 0.2 %, energy within 1 % over 10 s (about 5 periods).
+        assert!(
+            (period - analytic).abs() / analytic < 2e-3,
+            "{formulation:?}: period {period} vs {analytic}"
+        );
+        assert!(
+            energy_error < 0.01,
+            "{formulation:?}: energy error {energy_error}"
+        );
+        eprintln!(
+            "{formulation:?}: period {period:.5} s (analytic {analytic:.5}), max energy error {:.3e}",
+            energy_error
+        );
+    }
+}
+
+#[test]
+fn model_masses_match_the_specification() {
+    let bm = model("scenarios/models/baseline.ron");
+    assert!(
+        (bm.total_mass() - 74.5314).abs() < 1e-9,
+        "{}",
+        bm.total_mass()
+    );
+    let pm = model("scenarios/models/prosthesis.ron");
+    let expected = 74.5314 - (9.3014 - 6.1507) - (3.7075 - 1.5) - (1.25 - 0.75);
+    assert!(
+        (pm.total_mass() - expected).abs() < 1e-9,
+        "{}",
+        pm.total_mass()
+    );
+    let mass = |n: &str| pm.bodies[pm.body_index(n).unwrap()].mass;
+    assert_eq!(
+        (mass("femur_l"), mass("tibia_l"), mass("calcn_l")),
+        (6.1507, 1.5, 0.75)
+    );
+    assert_eq!(
+        (mass("femur_r"), mass("tibia_r"), mass("calcn_r")),
+        (9.3014, 3.7075, 1.25)
+    );
+    assert_eq!(bm.dofs.len(), 20);
+    assert_eq!(pm.dofs.len(), 20);
+    assert_eq!(bm.muscles.len(), 24);
+    assert_eq!(pm.muscles.len(), 19);
+}
+
+#[test]
+fn seated_model_at_minimum_excitation_stays_seated() {
+    let m = model("tests/data/seated_hold.ron");
+    let mut sim = Simulation::new(m.clone());
+    let q0 = sim.state().q.clone();
+    let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
+    let p0 = sim.state().body_poses[0].translation.vector;
+    let mut vertical = 0.0;
+    let mut samples = 0.0;
+    while sim.state().time < 2.0 - 1e-9 {
+        sim.step(&mut c).unwrap();
+        if sim.state().time > 1.9 {
+            vertical += sim.state().contacts.iter().map(|g| g.force.y).sum::<f64>();
+            samples += 1.0;
+        }
+    }
+    let moved = (sim.state().body_poses[0].translation.vector - p0).norm();
+    let mean = vertical / samples;
+    eprintln!(
+        "seated rest: pelvis moved {moved:.4} m ({:?}), contacts carry {mean:.1} N of {:.1} N",
+        sim.state().body_poses[0].translation.vector - p0,
+        m.weight()
+    );
+    assert!(moved < 0.01, "pelvis moved {moved} m");
+    assert!(
+        (mean - m.weight()).abs() < 0.01 * m.weight(),
+        "vertical contact force {mean} N vs weight {} N",
+        m.weight()
+    );
+    let seat = m.contact_groups.iter().position(|g| g == "seat").unwrap();
+    assert!(
+        sim.state().contacts[seat].force.y > 0.3 * m.weight(),
+        "the chair carries the body"
+    );
+}
+
+#[test]
+fn strong_knee_and_hip_extensors_lift_the_pelvis_off_the_chair() {
+    let m = model("scenarios/models/baseline.ron");
+    let mut sim = Simulation::new(m.clone());
+    let q0 = sim.state().q.clone();
+    let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
+    for (i, muscle) in m.muscles.iter().enumerate() {
+        if muscle.name.starts_with("vasti") || muscle.name.starts_with("glut_max") {
+            c.excitation[i] = 1.0;
+        }
+    }
+    let seat = m.contact_groups.iter().position(|g| g == "seat").unwrap();
+    let ty = m.dof_index("pelvis_ty").unwrap();
+    let mut seat_off = None;
+    let mut highest = q0[ty];
+    while sim.state().time < 1.0 {
+        sim.step(&mut c).unwrap();
+        highest = highest.max(sim.state().q[ty]);
+        if seat_off.is_none() && sim.state().contacts[seat].force.y == 0.0 {
+            seat_off = Some(sim.state().time);
+        }
+    }
+    assert!(seat_off.is_some(), "the seat force never fell to zero");
+    assert!(
+        highest > q0[ty] + 0.05,
+        "pelvis rose only to {highest} from {}",
+        q0[ty]
+    );
+}
+
+#[test]
+fn the_same_run_twice_is_bitwise_identical() {
+    let m = model("scenarios/models/baseline.ron");
+    let run = || {
+        let mut sim = Simulation::new(m.clone());
+        let mut c = sts_opt::bench::BenchPattern::new(&m, &sim.state().q.clone());
+        sts_opt::output::record(&mut sim, &mut c, 0.5, 10).table
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.rows.len(), b.rows.len());
+    for (ra, rb) in a.rows.iter().zip(&b.rows) {
+        for (x, y) in ra.iter().zip(rb) {
+            assert_eq!(x.to_bits(), y.to_bits());
+        }
+    }
+}
+
+#[test]
+fn multibody_readout_matches_the_reference_kinematics() {
+    let m = model("scenarios/models/baseline.ron");
+    let sim = Simulation::new(m.clone());
+    let poses = sts_opt::model::kinematics::body_poses(&m, &sim.state().q);
+    for (p, r) in sim.state().body_poses.iter().zip(&poses) {
+        assert!((p.translation.vector - r.translation.vector).norm() < 1e-9);
+        assert!(p.rotation.angle_to(&r.rotation) < 1e-9);
+    }
+    let q0 = m.initial_coordinates();
+    for (d, dof) in m.dofs.iter().enumerate() {
+        if dof.name != "pelvis_ty" {
+            assert!(
+                (sim.state().q[d] - q0[d]).abs() < 1e-9,
+                "{}: {} vs {}",
+                dof.name,
+                sim.state().q[d],
+                q0[d]
+            );
+        }
+    }
+}
