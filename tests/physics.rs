@@ -234,3 +234,58 @@ fn multibody_readout_matches_the_reference_kinematics() {
         }
     }
 }
+
+/// Period (s) and amplitude decay rate (1/s) of the spring hinge over 5 s.
+fn oscillate(damping_nms_per_deg: f64, formulation: JointFormulation) -> (f64, f64) {
+    let mut mm = (*model("tests/data/spring_hinge.ron")).clone();
+    mm.passive_joints[0].damping = damping_nms_per_deg * 180.0 / std::f64::consts::PI;
+    mm.joint_formulation = formulation;
+    let m = std::sync::Arc::new(mm);
+    let mut sim = Simulation::new(m.clone());
+    let mut c = ConstantExcitation::uniform(&m, 0.0);
+    let mut crossings = Vec::new();
+    let mut peaks = Vec::new();
+    let (mut prev, mut prev_rate) = (sim.state().q[0], 0.0);
+    while sim.state().time < 5.0 {
+        sim.step(&mut c).unwrap();
+        let (q, qd, t) = (sim.state().q[0], sim.state().qdot[0], sim.state().time);
+        if prev > 0.0 && q <= 0.0 {
+            crossings.push(t);
+        }
+        if prev_rate > 0.0 && qd <= 0.0 {
+            peaks.push((t, q));
+        }
+        prev = q;
+        prev_rate = qd;
+    }
+    let period = (crossings[crossings.len() - 1] - crossings[0]) / (crossings.len() - 1) as f64;
+    let (first, last) = (peaks[0], peaks[peaks.len() - 1]);
+    let decay = (first.1 / last.1).ln() / (last.0 - first.0);
+    (period, decay)
+}
+
+#[test]
+fn passive_spring_damper_has_the_known_stiffness_and_damping() {
+    let i_hinge = 0.02 + 1.5;
+    let k = 180.0 / std::f64::consts::PI;
+    let analytic_period = std::f64::consts::TAU * (i_hinge / k).sqrt();
+    for formulation in [JointFormulation::Multibody, JointFormulation::Impulse] {
+        let (period, decay_undamped) = oscillate(0.0, formulation);
+        assert!(
+            (period - analytic_period).abs() / analytic_period < 5e-3,
+            "{formulation:?}: period {period} vs {analytic_period}"
+        );
+        let (_, decay) = oscillate(0.01, formulation);
+        // Amplitude decays as e^{-c t / (2 I)}; subtract the integrator's own decay (undamped run).
+        let c = 0.01 * 180.0 / std::f64::consts::PI;
+        let expected = c / (2.0 * i_hinge);
+        let measured = decay - decay_undamped;
+        assert!(
+            (measured - expected).abs() / expected < 0.1,
+            "{formulation:?}: decay {measured} vs {expected} (integrator {decay_undamped})"
+        );
+        eprintln!(
+            "{formulation:?}: period {period:.5} s (analytic {analytic_period:.5}), decay {measured:.4}/s (analytic {expected:.4}), integrator decay {decay_undamped:.4}/s"
+        );
+    }
+}

@@ -513,14 +513,17 @@ impl Simulation {
             }
         }
         for (j, joint) in model.joints.iter().enumerate() {
-            let Some(parent) = joint.parent else { continue };
             if joint.dofs.iter().all(|&d| tau[d] == 0.0) {
                 continue;
             }
-            let t = joint_torque(model, j, &s.body_poses[parent], &s.q, tau);
-            let t = to_glam(&t);
+            let parent_pose = joint
+                .parent
+                .map_or(Isometry3::identity(), |p| s.body_poses[p]);
+            let t = to_glam(&joint_torque(model, j, &parent_pose, &s.q, tau));
             self.world.bodies[self.world.handles[joint.child]].add_torque(t, false);
-            self.world.bodies[self.world.handles[parent]].add_torque(-t, false);
+            if let Some(parent) = joint.parent {
+                self.world.bodies[self.world.handles[parent]].add_torque(-t, false);
+            }
         }
     }
 }
