@@ -11,5 +11,6 @@ pub mod controller;
 pub mod inspect;
 pub mod model;
 pub mod muscle;
+pub mod optim;
 pub mod output;
 pub mod sim;

@@ -55,6 +55,28 @@ enum Command {
         #[arg(long, default_value_t = 100.0)]
         rate: f64,
     },
+    /// Run our CMA-ES on a standard test function from x0 ~ U[-4, 4]^n, sigma0 = 2, target 1e-8,
+    /// once per seed (seeds 1..=K), so anyone can check the optimiser.
+    CmaBench {
+        /// sphere, ellipsoid, cigar, tablet, rosenbrock or rastrigin.
+        #[arg(long)]
+        function: String,
+        /// Dimension n.
+        #[arg(long, default_value_t = 10)]
+        dim: usize,
+        /// Number of independent runs (seeds 1..=K).
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// Evaluation budget per run.
+        #[arg(long, default_value_t = 200_000)]
+        budget: u64,
+        /// Restart with doubled population when a run stalls (IPOP).
+        #[arg(long)]
+        ipop: bool,
+        /// Print one JSON object per run: function, dim, seed, evaluations, best, success.
+        #[arg(long)]
+        json: bool,
+    },
     /// Measure simulation speed on one thread: microseconds per step and simulated seconds per
     /// CPU second, for a fixed excitation pattern over the baseline model.
     Bench {
@@ -200,6 +222,44 @@ fn run(cli: Cli) -> Result<()> {
             );
             if let Some(e) = rec.error {
                 println!("stopped early: {e}");
+            }
+        }
+        Command::CmaBench {
+            function,
+            dim,
+            seeds,
+            budget,
+            ipop,
+            json,
+        } => {
+            let f = sts_opt::optim::testfns::by_name(&function).with_context(|| {
+                format!(
+                    "unknown function `{function}`; use one of {:?}",
+                    sts_opt::optim::testfns::NAMES
+                )
+            })?;
+            if dim < 2 {
+                bail!("--dim must be at least 2");
+            }
+            for seed in 1..=seeds {
+                let x0 = sts_opt::optim::testfns::uniform_start(dim, seed);
+                let r = sts_opt::optim::cmaes::minimize(f, &x0, 2.0, budget, 1e-8, ipop, seed);
+                if json {
+                    let v = serde_json::json!({"function": function, "dim": dim, "seed": seed, "evaluations": r.evaluations, "best": r.best, "success": r.success, "restarts": r.restarts});
+                    println!("{v}");
+                } else {
+                    println!(
+                        "{function} n={dim} seed {seed}: {} after {} evaluations ({}, {} restarts)",
+                        r.best,
+                        r.evaluations,
+                        if r.success {
+                            "reached 1e-8"
+                        } else {
+                            "did not reach 1e-8"
+                        },
+                        r.restarts
+                    );
+                }
             }
         }
         Command::Bench {

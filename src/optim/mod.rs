@@ -1,0 +1,4 @@
+//! Optimisation: our own CMA-ES ([`cmaes`]) and the standard test functions ([`testfns`]).
+
+pub mod cmaes;
+pub mod testfns;
