@@ -8,9 +8,14 @@
 pub mod bench;
 pub mod contact;
 pub mod controller;
+pub mod evaluate;
 pub mod inspect;
 pub mod model;
 pub mod muscle;
+pub mod objective;
 pub mod optim;
 pub mod output;
+pub mod params;
+pub mod reflex;
+pub mod scenario;
 pub mod sim;

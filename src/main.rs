@@ -2,12 +2,20 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use sts_opt::controller::{ConstantExcitation, ExcitationTable};
+use sts_opt::evaluate::Evaluator;
 use sts_opt::model::load::load_model;
 use sts_opt::model::{JointFormulation, Model};
+use sts_opt::optim::run::{
+    Outcome, Reporter, create_run_dir, drive, initial_checkpoint, read_checkpoint, utc_now,
+};
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
+use sts_opt::params::ParFile;
+use sts_opt::scenario::load_scenario;
 use sts_opt::sim::{Controller, Simulation};
 
 /// Predictive sit-to-stand simulation with a 3D musculoskeletal model (rapier physics).
@@ -49,6 +57,67 @@ enum Command {
         #[arg(long, default_value = "0.01")]
         excitation: String,
         /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames written per simulated second.
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+    },
+    /// Optimise a scenario: batches of CMA-ES runs over the reflex gains (and prosthesis
+    /// stiffness and damping), evaluated in parallel, written to results/<scenario>/<run>/
+    /// (scenario.ron, run.json, history.csv, best.par, best.ron, checkpoint.json, log.txt).
+    /// Ctrl-C finishes the current generation, checkpoints and exits; `resume` continues.
+    Run {
+        /// Scenario file (scenarios/*.ron).
+        scenario: PathBuf,
+        /// Overrides of scenario settings, e.g. optimizer.generations=50 objective.task.weight=10
+        /// (RON values; recorded in run.json).
+        overrides: Vec<String>,
+        /// Run folder name (default: the UTC start time).
+        #[arg(long)]
+        name: Option<String>,
+        /// Results root folder.
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// JSON-lines events on stdout instead of a progress bar.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Continue an interrupted (Ctrl-C, kill -9) or finished run from its checkpoint; the result
+    /// equals an uninterrupted run.
+    Resume {
+        /// Run folder.
+        run_dir: PathBuf,
+        /// New generation limit per member and round (to extend a finished run).
+        #[arg(long)]
+        generations: Option<u64>,
+        /// JSON-lines events on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a run's best parameters as SCONE .par (name value mean std), RON or CSV.
+    Export {
+        /// Run folder.
+        run_dir: PathBuf,
+        /// Output format.
+        #[arg(long, default_value = "par", value_parser = ["par", "ron", "csv"])]
+        format: String,
+        /// Values to write: the best individual, or its distribution mean.
+        #[arg(long = "use", default_value = "best", value_parser = ["best", "mean"])]
+        use_: String,
+        /// Output file (default: standard output).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Re-simulate a parameter file (or a run folder's best.par): writes trajectory.sto/.csv and
+    /// score.json (total and per-term breakdown) to --out, and prints the score.
+    Eval {
+        /// A .par file or a run folder.
+        input: PathBuf,
+        /// Scenario (default: scenario.ron beside the .par file or in the run folder).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Output folder.
         #[arg(long)]
         out: PathBuf,
         /// Frames written per simulated second.
@@ -167,6 +236,92 @@ fn excitation_controller(model: &Model, spec: &str) -> Result<Box<dyn Controller
     }))
 }
 
+fn optimise(
+    s: sts_opt::scenario::Scenario,
+    mut cp: sts_opt::optim::run::Checkpoint,
+    dir: &Path,
+    json: bool,
+) -> Result<()> {
+    let interrupt = Arc::new(AtomicBool::new(false));
+    let flag = interrupt.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!(
+            "\ninterrupt: finishing the current generation, then checkpointing (Ctrl-C again to abort)"
+        );
+    });
+    let reporter = if json {
+        Reporter::Json
+    } else if std::io::stderr().is_terminal() {
+        Reporter::Bar
+    } else {
+        Reporter::Lines
+    };
+    if !json {
+        println!(
+            "{}: {} parameters, batch {}, {} rounds of {} generations -> {}",
+            s.spec.name,
+            s.params.len(),
+            s.spec.optimizer.batch,
+            s.spec.optimizer.rounds,
+            cp.generation_limit,
+            dir.display()
+        );
+    }
+    let ev = Evaluator::new(s);
+    let outcome =
+        drive(&mut cp, &ev, dir, reporter, &interrupt).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let best = cp.best.as_ref().map_or(f64::NAN, |b| b.score.total);
+    match outcome {
+        Outcome::Finished => {
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"event": "finished", "best": best, "evaluations": cp.evaluations, "dir": dir.display().to_string()})
+                );
+            } else {
+                println!(
+                    "finished: best score {best:.6} after {} evaluations; best parameters in {}",
+                    cp.evaluations,
+                    dir.join("best.par").display()
+                );
+            }
+        }
+        Outcome::Interrupted => {
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"event": "interrupted", "best": best, "evaluations": cp.evaluations, "dir": dir.display().to_string()})
+                );
+            } else {
+                println!(
+                    "interrupted: checkpoint written; continue with `sts-opt resume {}`",
+                    dir.display()
+                );
+            }
+        }
+    }
+    if let Some(b) = &cp.best {
+        for pb in &ev.scenario().prosthesis {
+            let (k, c) = (&pb.stiffness, &pb.damping);
+            let dof = &ev.scenario().model.dofs
+                [ev.scenario().model.passive_joints[pb.passive_joint].dof]
+                .name;
+            let deg_to_rad = sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+            println!(
+                "  {dof}: stiffness {:.4} Nm/deg ({:.3} Nm/rad), damping {:.4} Nm·s/deg ({:.3} Nm·s/rad)",
+                b.x[*k],
+                b.x[*k] * deg_to_rad,
+                b.x[*c],
+                b.x[*c] * deg_to_rad
+            );
+        }
+    }
+    Ok(())
+}
+
 fn main() {
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
@@ -176,6 +331,187 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Run {
+            scenario,
+            overrides,
+            name,
+            results,
+            json,
+        } => {
+            let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+            for n in &s.unmatched_init {
+                eprintln!(
+                    "warning: init file parameter `{n}` matches no parameter of the scenario"
+                );
+            }
+            let name = name.unwrap_or_else(|| {
+                utc_now()
+                    .replace([':', '-'], "")
+                    .replace('T', "-")
+                    .trim_end_matches('Z')
+                    .to_string()
+            });
+            let dir = create_run_dir(&s, &results, &name).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let cp = initial_checkpoint(&s);
+            optimise(s, cp, &dir, json)?;
+        }
+        Command::Resume {
+            run_dir,
+            generations,
+            json,
+        } => {
+            let s = load_scenario(&run_dir.join("scenario.ron"), &[])
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut cp = read_checkpoint(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+            if cp.scenario_hash != s.hash {
+                bail!(
+                    "{}: scenario.ron no longer matches the checkpoint (hash {:016x} vs {:016x}); resume needs the scenario the run started with",
+                    run_dir.display(),
+                    s.hash,
+                    cp.scenario_hash
+                );
+            }
+            if let Some(g) = generations {
+                cp.generation_limit = g;
+                for m in &mut cp.members {
+                    if m.done.as_deref().is_some_and(|d| d.starts_with("reached"))
+                        && m.generations < g
+                    {
+                        m.done = None;
+                        cp.finished = false;
+                    }
+                }
+            }
+            if cp.finished {
+                println!(
+                    "{}: the run is already finished; extend it with --generations N",
+                    run_dir.display()
+                );
+                return Ok(());
+            }
+            optimise(s, cp, &run_dir, json)?;
+        }
+        Command::Export {
+            run_dir,
+            format,
+            use_,
+            out,
+        } => {
+            let s = load_scenario(&run_dir.join("scenario.ron"), &[])
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let cp = read_checkpoint(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let best = cp.best.with_context(|| {
+                format!(
+                    "{}: the run has no evaluated generation yet",
+                    run_dir.display()
+                )
+            })?;
+            let values = if use_ == "mean" {
+                best.mean.clone()
+            } else {
+                best.x.clone()
+            };
+            let par = ParFile::new(&s.params, &values, &best.mean, &best.std);
+            let text = match format.as_str() {
+                "par" => par.to_text(),
+                "ron" => ron::ser::to_string_pretty(&par, ron::ser::PrettyConfig::default())?,
+                _ => {
+                    let mut t = String::from("name,value,mean,std\n");
+                    for e in &par.entries {
+                        t.push_str(&format!(
+                            "{},{:?},{:?},{:?}\n",
+                            e.name, e.value, e.mean, e.std
+                        ));
+                    }
+                    t
+                }
+            };
+            match out {
+                Some(p) => write_atomic(&p, text.as_bytes())
+                    .with_context(|| format!("cannot write {}", p.display()))?,
+                None => print!("{text}"),
+            }
+        }
+        Command::Eval {
+            input,
+            scenario,
+            out,
+            rate,
+        } => {
+            let (par_path, default_scenario) = if input.is_dir() {
+                (input.join("best.par"), input.join("scenario.ron"))
+            } else {
+                (
+                    input.clone(),
+                    input
+                        .parent()
+                        .unwrap_or(Path::new("."))
+                        .join("scenario.ron"),
+                )
+            };
+            let scenario = scenario.unwrap_or(default_scenario);
+            let s = load_scenario(&scenario, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let text = std::fs::read_to_string(&par_path)
+                .with_context(|| format!("cannot read {}", par_path.display()))?;
+            let par = ParFile::parse(&text, &par_path.display().to_string())?;
+            let mut x = s.params.means();
+            let mut missing = Vec::new();
+            for (i, p) in s.params.params.iter().enumerate() {
+                match par.value(&p.name) {
+                    Some(v) => x[i] = v,
+                    None => missing.push(p.name.clone()),
+                }
+            }
+            let unknown: Vec<&str> = par
+                .entries
+                .iter()
+                .map(|e| e.name.as_str())
+                .filter(|n| s.params.index(n).is_none())
+                .collect();
+            if !unknown.is_empty() {
+                eprintln!(
+                    "warning: {} names in {} match no parameter: {}",
+                    unknown.len(),
+                    par_path.display(),
+                    unknown.join(", ")
+                );
+            }
+            if !missing.is_empty() {
+                eprintln!(
+                    "warning: {} parameters not in {} use their scenario means: {}",
+                    missing.len(),
+                    par_path.display(),
+                    missing.join(", ")
+                );
+            }
+            let interval = ((1.0 / rate) / s.model.time_step).round().max(1.0) as u64;
+            let name = s.model.name.clone();
+            let ev = Evaluator::new(s);
+            let (score, table) = ev.evaluate_recorded(&x, interval);
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            write_atomic(
+                &out.join("trajectory.sto"),
+                sto_string(&table, &name, false).as_bytes(),
+            )?;
+            write_atomic(&out.join("trajectory.csv"), csv_string(&table).as_bytes())?;
+            write_atomic(
+                &out.join("score.json"),
+                serde_json::to_string_pretty(&score)?.as_bytes(),
+            )?;
+            println!(
+                "score {:?} ({:.3} s simulated{})",
+                score.total,
+                score.simulated_time,
+                score
+                    .reason
+                    .as_ref()
+                    .map_or(String::new(), |r| format!("; {r}"))
+            );
+            for t in &score.terms {
+                println!("  {:<20} {:>14.6} -> {:.6}", t.name, t.value, t.weighted);
+            }
+        }
         Command::Inspect { model, pose, json } => {
             let m = load(&model)?;
             let q = parse_pose(&m, &pose)?;

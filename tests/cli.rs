@@ -163,3 +163,134 @@ fn help_teaches_units() {
     let out = sts_opt(&["inspect", "--help"]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("moment arms (m)"));
 }
+
+fn history_without_rates(dir: &std::path::Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("history.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+const QUICK: [&str; 5] = [
+    "objective.duration=0.25",
+    "optimizer.population=6",
+    "optimizer.generations=25",
+    "optimizer.batch=2",
+    "optimizer.threads=2",
+];
+
+fn start_run(root: &std::path::Path, name: &str) -> std::process::Child {
+    let mut args = vec![
+        "run",
+        "scenarios/baseline.ron",
+        "--json",
+        "--name",
+        name,
+        "--results",
+        root.to_str().unwrap(),
+    ];
+    args.extend(QUICK);
+    Command::new(env!("CARGO_BIN_EXE_sts-opt"))
+        .args(&args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits until the run's JSON stream reports `n` generations, then returns its reader.
+fn wait_generations(
+    child: &mut std::process::Child,
+    n: usize,
+) -> std::io::BufReader<std::process::ChildStdout> {
+    use std::io::BufRead;
+    let mut reader = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut seen = 0;
+    let mut line = String::new();
+    while seen < n {
+        line.clear();
+        assert!(reader.read_line(&mut line).unwrap() > 0, "run ended early");
+        if line.contains("\"generation\"") {
+            seen += 1;
+        }
+    }
+    reader
+}
+
+#[test]
+fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
+    let root = std::env::temp_dir().join(format!("sts-opt-cli-kill-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let mut straight = start_run(&root, "straight");
+    assert!(straight.wait().unwrap().success());
+    let dir = |n: &str| root.join("baseline").join(n);
+
+    let mut killed = start_run(&root, "killed");
+    let _reader = wait_generations(&mut killed, 3);
+    killed.kill().unwrap(); // SIGKILL
+    killed.wait().unwrap();
+    let out = sts_opt(&["resume", dir("killed").to_str().unwrap(), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        history_without_rates(&dir("straight")),
+        history_without_rates(&dir("killed"))
+    );
+
+    let mut interrupted = start_run(&root, "interrupted");
+    let mut reader = wait_generations(&mut interrupted, 3);
+    Command::new("kill")
+        .args(["-INT", &interrupted.id().to_string()])
+        .status()
+        .unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut reader, &mut rest).unwrap();
+    assert!(
+        interrupted.wait().unwrap().success(),
+        "Ctrl-C exits cleanly"
+    );
+    assert!(rest.contains("\"interrupted\""), "{rest}");
+    let out = sts_opt(&["resume", dir("interrupted").to_str().unwrap(), "--json"]);
+    assert!(out.status.success());
+    assert_eq!(
+        history_without_rates(&dir("straight")),
+        history_without_rates(&dir("interrupted"))
+    );
+    let par = |n: &str| std::fs::read_to_string(dir(n).join("best.par")).unwrap();
+    assert_eq!(par("straight"), par("killed"));
+    assert_eq!(par("straight"), par("interrupted"));
+
+    // export and eval work on the finished run and reproduce its best score.
+    let out = sts_opt(&[
+        "export",
+        dir("straight").to_str().unwrap(),
+        "--format",
+        "csv",
+    ]);
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("name,value,mean,std\ntransition,"));
+    let eval_dir = root.join("eval");
+    let out = sts_opt(&[
+        "eval",
+        dir("straight").to_str().unwrap(),
+        "--out",
+        eval_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let score: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eval_dir.join("score.json")).unwrap())
+            .unwrap();
+    let cp: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir("straight").join("checkpoint.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(score["total"], cp["best"]["score"]["total"]);
+    assert!(eval_dir.join("trajectory.sto").exists());
+}

@@ -314,6 +314,16 @@ impl CmaEs {
         self.d = eig.eigenvalues.map(|v| v.max(1e-300).sqrt());
     }
 
+    /// Standard deviation of every coordinate of the sampling distribution, σ·√C_ii (0 for
+    /// locked coordinates).
+    pub fn stds(&self) -> Vec<f64> {
+        let mut out = vec![0.0; self.mean.len()];
+        for (k, &i) in self.free.iter().enumerate() {
+            out[i] = self.sigma * self.cov[(k, k)].max(0.0).sqrt();
+        }
+        out
+    }
+
     /// Largest standard deviation of the sampling distribution, σ·max(D).
     pub fn max_std(&self) -> f64 {
         self.sigma * self.d.max()

@@ -65,7 +65,8 @@ pub struct SimState {
 }
 
 impl SimState {
-    fn new(model: &Model) -> Self {
+    /// A state of `model` with every value zero and identity poses (for building synthetic states).
+    pub fn new(model: &Model) -> Self {
         let (nb, nd) = (model.bodies.len(), model.dofs.len());
         Self {
             time: 0.0,
@@ -230,6 +231,14 @@ impl Simulation {
         }
         sim.compute_contacts(false);
         sim
+    }
+
+    /// Sets passive joint `p`'s stiffness (Nm/rad) and damping (Nm·s/rad), in the model and in rapier.
+    pub fn set_passive_joint(&mut self, p: usize, stiffness: f64, damping: f64) {
+        let model = Arc::make_mut(&mut self.model);
+        model.passive_joints[p].stiffness = stiffness;
+        model.passive_joints[p].damping = damping;
+        self.world.update_passive(&self.model, p);
     }
 
     /// The model being simulated.

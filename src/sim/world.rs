@@ -216,6 +216,41 @@ impl World {
         mb.update_rigid_bodies(&mut self.bodies, true);
     }
 
+    /// Applies a changed passive joint of `model` (index `p`) to the multibody's implicit spring and
+    /// damping; impulse joints read it from the model every step.
+    pub fn update_passive(&mut self, model: &Model, p: usize) {
+        if self.formulation != JointFormulation::Multibody {
+            return;
+        }
+        let pj = &model.passive_joints[p];
+        let id = self.links[model.joints[model.dofs[pj.dof].joint].child];
+        let link = *self
+            .multibody_joints
+            .rigid_body_link(self.handles[0])
+            .expect("root link");
+        let mb = self
+            .multibody_joints
+            .get_multibody_mut(link.multibody)
+            .expect("multibody");
+        let others: f64 = model
+            .passive_joints
+            .iter()
+            .filter(|q| q.dof == pj.dof)
+            .map(|q| q.damping)
+            .sum();
+        mb.damping_mut()[self.assembly[pj.dof]] = model.dofs[pj.dof].damping + others;
+        let stiffness: f64 = model
+            .passive_joints
+            .iter()
+            .filter(|q| q.dof == pj.dof)
+            .map(|q| q.stiffness)
+            .sum();
+        mb.link_mut(id)
+            .expect("link exists")
+            .joint
+            .set_spring(3, stiffness, pj.rest_angle);
+    }
+
     /// Reads every body's COM pose and twist (linear COM velocity, angular velocity; world) into
     /// the given buffers.
     pub fn read_bodies(

@@ -1,0 +1,118 @@
+//! One evaluation: bind a parameter vector to the scenario's controller and prosthesis, simulate
+//! the rise from the settled seated state, and score it. Deterministic: the same vector always
+//! gives the bitwise same score.
+
+use crate::objective::{Measures, Score};
+use crate::output::{Table, record_row, trajectory_labels};
+use crate::scenario::Scenario;
+use crate::sim::Simulation;
+
+/// Evaluates parameter vectors of one scenario; holds the settled template simulation.
+pub struct Evaluator {
+    scenario: Scenario,
+    template: Simulation,
+    initial_com_height: f64,
+}
+
+/// Nm/deg → Nm/rad (and Nm·s/deg → Nm·s/rad).
+pub const PER_DEG_TO_PER_RAD: f64 = 180.0 / std::f64::consts::PI;
+
+impl Evaluator {
+    /// Settles the scenario's model once; every evaluation starts from a clone of that state.
+    pub fn new(scenario: Scenario) -> Self {
+        let template = Simulation::new(scenario.model.clone());
+        let initial_com_height = template.state().com.y;
+        Self {
+            scenario,
+            template,
+            initial_com_height,
+        }
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// Score of the parameter vector `x`.
+    pub fn evaluate(&self, x: &[f64]) -> Score {
+        self.run(x, None)
+    }
+
+    /// Score and trajectory (a frame every `interval` steps) of `x`.
+    pub fn evaluate_recorded(&self, x: &[f64], interval: u64) -> (Score, Table) {
+        let mut table = Table {
+            labels: trajectory_labels(&self.scenario.model),
+            rows: Vec::new(),
+        };
+        let score = self.run(x, Some((&mut table, interval.max(1))));
+        (score, table)
+    }
+
+    fn run(&self, x: &[f64], mut recording: Option<(&mut Table, u64)>) -> Score {
+        let s = &self.scenario;
+        let failure = |reason: String, time: f64| Score {
+            total: s.spec.objective.failure_score,
+            terms: Vec::new(),
+            simulated_time: time,
+            reason: Some(reason),
+        };
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return failure(
+                format!("parameter {} is not finite", s.params.params[i].name),
+                0.0,
+            );
+        }
+        let mut sim = self.template.clone();
+        for b in &s.prosthesis {
+            sim.set_passive_joint(
+                b.passive_joint,
+                x[b.stiffness] * PER_DEG_TO_PER_RAD,
+                x[b.damping] * PER_DEG_TO_PER_RAD,
+            );
+        }
+        let model = sim.model().clone();
+        let mut controller = s.layout.bind(&model, x);
+        let mut measures = match Measures::new(&s.spec.objective, &model) {
+            Ok(m) => m,
+            Err(e) => return failure(e.to_string(), 0.0),
+        };
+        let mut row = Vec::new();
+        if let Some((table, _)) = recording.as_mut() {
+            record_row(sim.state(), &mut row);
+            table.rows.push(row.clone());
+        }
+        let dt = model.time_step;
+        let steps = (s.spec.objective.duration / dt).round() as u64;
+        let mut reason = None;
+        for k in 1..=steps {
+            if let Err(e) = sim.step(&mut controller) {
+                return failure(e.to_string(), sim.state().time);
+            }
+            measures.update(&model, sim.state(), dt);
+            let fallen = measures.fallen(sim.state(), self.initial_com_height);
+            if let Some((table, interval)) = recording.as_mut()
+                && (k % *interval == 0 || k == steps || fallen)
+            {
+                record_row(sim.state(), &mut row);
+                table.rows.push(row.clone());
+            }
+            if fallen {
+                reason = Some(format!(
+                    "fell at t = {:.3} s (COM below {} of its initial height)",
+                    sim.state().time,
+                    s.spec.objective.fall_fraction
+                ));
+                break;
+            }
+        }
+        let score = measures.finish(reason);
+        if !score.total.is_finite() {
+            return failure(
+                format!("non-finite score ({})", score.total),
+                score.simulated_time,
+            );
+        }
+        score
+    }
+}

@@ -1,0 +1,445 @@
+//! The objective (thesis §II-D, methods §5): measures accumulated every step of a simulated rise,
+//! then combined into a [`Score`] with its per-term breakdown.
+//!
+//! Terms: task (pelvis height must reach a minimum by a time and stay), energy (Wang 2012
+//! metabolic rate, cubed activation, squared trunk torque), range penalties on DoFs (unnatural
+//! joint states, knee overextension), optional foot displacement, and a fall penalty for the
+//! simulated time lost when the centre of mass drops below a fraction of its initial height.
+
+use crate::model::{DofKind, Model};
+use crate::sim::SimState;
+use serde::{Deserialize, Serialize};
+
+/// Task: a DoF (pelvis height) must stay at or above `min` from `start_time` on.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// DoF whose value is checked (`pelvis_ty`, m).
+    pub dof: String,
+    /// Minimum value (m).
+    pub min: f64,
+    /// From this time on (s).
+    pub start_time: f64,
+    /// Penalty per m below `min` (absolute part).
+    #[serde(default)]
+    pub absolute: f64,
+    /// Penalty per m² below `min` (squared part).
+    #[serde(default)]
+    pub squared: f64,
+    /// Weight of the term.
+    pub weight: f64,
+}
+
+/// Energy terms and their weights.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnergySpec {
+    /// Weight of the mean metabolic power per body mass (W/kg, Wang 2012).
+    pub metabolic_weight: f64,
+    /// Weight of the mean Σ a³ over muscles, divided by the muscle count.
+    pub cubed_activation_weight: f64,
+    /// Weight of the mean Σ τ² over trunk actuators (Nm²).
+    pub trunk_torque_weight: f64,
+    /// Slow-twitch fibre ratio r of the Wang model.
+    #[serde(default = "default_slow_twitch")]
+    pub slow_twitch_ratio: f64,
+}
+
+fn default_slow_twitch() -> f64 {
+    0.5
+}
+
+/// A range penalty (SCONE semantics): per sample p = a·|e| + s·e² with e the distance outside
+/// [min, max] (degrees for rotations, m for translations), averaged over time; below `threshold`
+/// the term counts 0.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RangeSpec {
+    /// Term name in the breakdown.
+    pub name: String,
+    /// DoFs penalised (each contributes).
+    pub dofs: Vec<String>,
+    /// Lower end (deg or m).
+    pub min: f64,
+    /// Upper end (deg or m).
+    pub max: f64,
+    /// Absolute penalty a.
+    #[serde(default)]
+    pub absolute: f64,
+    /// Squared penalty s.
+    #[serde(default)]
+    pub squared: f64,
+    /// Weight.
+    pub weight: f64,
+    /// Results below this count 0.
+    #[serde(default)]
+    pub threshold: f64,
+    /// Active from this time (s).
+    #[serde(default)]
+    pub start_time: f64,
+}
+
+/// Foot kept on the ground: ∫|x − x(0)| dt / T for the body's vertical and horizontal position.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FootSpec {
+    /// Body (`calcn_l`).
+    pub body: String,
+    /// Weight of the vertical displacement (per m).
+    pub vertical_weight: f64,
+    /// Weight of the horizontal displacement (per m).
+    pub horizontal_weight: f64,
+}
+
+/// The whole objective as written in a scenario.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectiveSpec {
+    /// Simulated time (s).
+    pub duration: f64,
+    /// A fall: the COM height drops below this fraction of its initial value.
+    pub fall_fraction: f64,
+    /// Weight of the fall term: weight × fraction of the duration lost.
+    pub fall_weight: f64,
+    /// Score of a simulation that blows up (finite, worse than any real rise).
+    pub failure_score: f64,
+    /// The task term.
+    pub task: TaskSpec,
+    /// Energy terms.
+    pub energy: EnergySpec,
+    /// Range penalties.
+    #[serde(default)]
+    pub ranges: Vec<RangeSpec>,
+    /// Optional prosthetic-foot displacement term.
+    #[serde(default)]
+    pub foot_displacement: Option<FootSpec>,
+}
+
+/// One term of a score.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Term {
+    /// Term name.
+    pub name: String,
+    /// Unweighted result.
+    pub value: f64,
+    /// Weighted contribution to the total.
+    pub weighted: f64,
+}
+
+/// A simulated rise's score, lower is better.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Score {
+    /// Sum of the weighted terms (or the failure score).
+    pub total: f64,
+    /// Per-term breakdown.
+    pub terms: Vec<Term>,
+    /// Simulated time reached (s).
+    pub simulated_time: f64,
+    /// Why the simulation ended early, if it did (fall or failure).
+    pub reason: Option<String>,
+}
+
+/// A resolved range term.
+#[derive(Debug, Clone)]
+struct Range {
+    spec: RangeSpec,
+    dofs: Vec<usize>,
+    /// Factor from model units to the range's units (180/π for rotations).
+    scale: Vec<f64>,
+    sum: f64,
+    samples: f64,
+}
+
+/// Per-step accumulation of all measures.
+#[derive(Debug, Clone)]
+pub struct Measures {
+    spec: ObjectiveSpec,
+    task_dof: usize,
+    ranges: Vec<Range>,
+    foot: Option<(usize, f64, f64, f64, f64)>,
+    muscle_mass: Vec<f64>,
+    body_mass: f64,
+    task_sum: f64,
+    task_samples: f64,
+    metabolic: f64,
+    cubed: f64,
+    trunk: f64,
+    time: f64,
+    steps: f64,
+    foot_v: f64,
+    foot_h: f64,
+    last_task_penalty: f64,
+}
+
+/// A problem resolving the objective against a model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("objective: {0}")]
+pub struct ObjectiveError(pub String);
+
+fn range_penalty(e: f64, absolute: f64, squared: f64) -> f64 {
+    absolute * e.abs() + squared * e * e
+}
+
+/// Wang et al. (2012) metabolic rate (W) of the muscles in `state`, plus the basal 1.51 W/kg.
+pub fn metabolic_rate(
+    model: &Model,
+    state: &SimState,
+    muscle_mass: &[f64],
+    slow_twitch: f64,
+    body_mass: f64,
+) -> f64 {
+    use std::f64::consts::FRAC_PI_2;
+    let r = slow_twitch;
+    let mut total = 1.51 * body_mass;
+    for (i, out) in state.muscles.iter().enumerate() {
+        let (u, a) = (out.excitation, out.activation);
+        let f_a =
+            40.0 * r * (FRAC_PI_2 * u).sin() + 133.0 * (1.0 - r) * (1.0 - (FRAC_PI_2 * u).cos());
+        let f_m =
+            74.0 * r * (FRAC_PI_2 * a).sin() + 111.0 * (1.0 - r) * (1.0 - (FRAC_PI_2 * a).cos());
+        let l = out.fibre_length / model.muscles[i].optimal_fibre_length;
+        let g = if l < 0.5 {
+            0.5
+        } else if l < 1.0 {
+            l
+        } else if l < 1.5 {
+            -2.0 * l + 3.0
+        } else {
+            0.0
+        };
+        let v = out.fibre_velocity;
+        let m = muscle_mass[i];
+        total += m * f_a
+            + m * g * f_m
+            + (-0.25 * out.force * v).max(0.0)
+            + (-out.active_fibre_force * v).max(0.0);
+    }
+    total
+}
+
+impl Measures {
+    /// Resolves DoF and body names against the model.
+    pub fn new(spec: &ObjectiveSpec, model: &Model) -> Result<Self, ObjectiveError> {
+        let dof = |n: &str| {
+            model
+                .dof_index(n)
+                .ok_or_else(|| ObjectiveError(format!("unknown DoF `{n}`")))
+        };
+        let task_dof = dof(&spec.task.dof)?;
+        let mut ranges = Vec::new();
+        for r in &spec.ranges {
+            if r.min > r.max {
+                return Err(ObjectiveError(format!(
+                    "range `{}`: min {} > max {}",
+                    r.name, r.min, r.max
+                )));
+            }
+            let dofs = r
+                .dofs
+                .iter()
+                .map(|d| dof(d))
+                .collect::<Result<Vec<_>, _>>()?;
+            let scale = dofs
+                .iter()
+                .map(|&d| {
+                    if model.dofs[d].kind == DofKind::Rotation {
+                        180.0 / std::f64::consts::PI
+                    } else {
+                        1.0
+                    }
+                })
+                .collect();
+            ranges.push(Range {
+                spec: r.clone(),
+                dofs,
+                scale,
+                sum: 0.0,
+                samples: 0.0,
+            });
+        }
+        let foot = match &spec.foot_displacement {
+            Some(f) => Some((
+                model.body_index(&f.body).ok_or_else(|| {
+                    ObjectiveError(format!("foot_displacement: unknown body `{}`", f.body))
+                })?,
+                f.vertical_weight,
+                f.horizontal_weight,
+                f64::NAN,
+                f64::NAN,
+            )),
+            None => None,
+        };
+        let md = &model.muscle_dynamics;
+        let muscle_mass = model
+            .muscles
+            .iter()
+            .map(|m| {
+                m.max_isometric_force / md.specific_tension
+                    * md.tissue_density
+                    * m.optimal_fibre_length
+            })
+            .collect();
+        Ok(Self {
+            spec: spec.clone(),
+            task_dof,
+            ranges,
+            foot,
+            muscle_mass,
+            body_mass: model.total_mass(),
+            task_sum: 0.0,
+            task_samples: 0.0,
+            metabolic: 0.0,
+            cubed: 0.0,
+            trunk: 0.0,
+            time: 0.0,
+            steps: 0.0,
+            foot_v: 0.0,
+            foot_h: 0.0,
+            last_task_penalty: 0.0,
+        })
+    }
+
+    /// Accumulates one step's state (`dt` s after the previous one).
+    pub fn update(&mut self, model: &Model, state: &SimState, dt: f64) {
+        let t = state.time;
+        self.time = t;
+        self.steps += 1.0;
+        if t >= self.spec.task.start_time {
+            let e = (self.spec.task.min - state.q[self.task_dof]).max(0.0);
+            self.last_task_penalty =
+                range_penalty(e, self.spec.task.absolute, self.spec.task.squared);
+            self.task_sum += self.last_task_penalty;
+            self.task_samples += 1.0;
+        }
+        for r in &mut self.ranges {
+            if t < r.spec.start_time {
+                continue;
+            }
+            let mut p = 0.0;
+            for (&d, &s) in r.dofs.iter().zip(&r.scale) {
+                let v = state.q[d] * s;
+                let e = if v < r.spec.min {
+                    v - r.spec.min
+                } else if v > r.spec.max {
+                    v - r.spec.max
+                } else {
+                    0.0
+                };
+                p += range_penalty(e, r.spec.absolute, r.spec.squared);
+            }
+            r.sum += p;
+            r.samples += 1.0;
+        }
+        self.metabolic += metabolic_rate(
+            model,
+            state,
+            &self.muscle_mass,
+            self.spec.energy.slow_twitch_ratio,
+            self.body_mass,
+        ) * dt;
+        let n = state.muscles.len().max(1) as f64;
+        self.cubed += state
+            .muscles
+            .iter()
+            .map(|m| m.activation.powi(3))
+            .sum::<f64>()
+            / n
+            * dt;
+        self.trunk += state.actuator_torques.iter().map(|t| t * t).sum::<f64>() * dt;
+        if let Some((body, _, _, y0, x0)) = &mut self.foot {
+            let p = state.body_poses[*body].translation.vector;
+            if y0.is_nan() {
+                *y0 = p.y;
+                *x0 = p.x;
+            }
+            self.foot_v += (p.y - *y0).abs() * dt;
+            self.foot_h += (p.x - *x0).abs() * dt;
+        }
+    }
+
+    /// Whether the COM has fallen below the fall fraction of `initial_com_height`.
+    pub fn fallen(&self, state: &SimState, initial_com_height: f64) -> bool {
+        state.com.y < self.spec.fall_fraction * initial_com_height
+    }
+
+    /// The score. `reason` is set when the run ended early by a fall; the task penalty of the
+    /// last step then counts for the lost time as well.
+    pub fn finish(self, reason: Option<String>) -> Score {
+        let s = &self.spec;
+        let duration = s.duration;
+        let lost = (duration - self.time).max(0.0);
+        let mut terms = Vec::new();
+        let mut push = |name: &str, value: f64, weight: f64| {
+            terms.push(Term {
+                name: name.to_string(),
+                value,
+                weighted: value * weight,
+            });
+        };
+        let dt = if self.steps > 0.0 {
+            self.time / self.steps
+        } else {
+            0.0
+        };
+        let window = (duration - s.task.start_time).max(dt);
+        let lost_in_window = lost.min(window);
+        let task_value = if reason.is_some() {
+            let penalty_at_fall = self.last_task_penalty.max(range_penalty(
+                s.task.min,
+                s.task.absolute,
+                s.task.squared,
+            ));
+            (self.task_sum * dt + penalty_at_fall * lost_in_window) / window
+        } else if self.task_samples > 0.0 {
+            self.task_sum / self.task_samples
+        } else {
+            0.0
+        };
+        push("task", task_value, s.task.weight);
+        let simulated = self.time.max(dt);
+        push(
+            "metabolic",
+            self.metabolic / simulated / self.body_mass,
+            s.energy.metabolic_weight,
+        );
+        push(
+            "cubed_activation",
+            self.cubed / simulated,
+            s.energy.cubed_activation_weight,
+        );
+        push(
+            "trunk_torque",
+            self.trunk / simulated,
+            s.energy.trunk_torque_weight,
+        );
+        for r in &self.ranges {
+            let mean = if r.samples > 0.0 {
+                r.sum / r.samples
+            } else {
+                0.0
+            };
+            let value = if mean < r.spec.threshold { 0.0 } else { mean };
+            push(&r.spec.name, value, r.spec.weight);
+        }
+        if let Some((_, wv, wh, _, _)) = self.foot {
+            push("foot_vertical", self.foot_v / duration, wv);
+            push("foot_horizontal", self.foot_h / duration, wh);
+        }
+        push(
+            "fall",
+            if reason.is_some() {
+                lost / duration
+            } else {
+                0.0
+            },
+            s.fall_weight,
+        );
+        let total = terms.iter().map(|t| t.weighted).sum();
+        Score {
+            total,
+            terms,
+            simulated_time: self.time,
+            reason,
+        }
+    }
+}

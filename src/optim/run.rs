@@ -1,0 +1,550 @@
+//! The optimisation run: batches of independent CMA-ES members evaluated in parallel, rounds in
+//! which the best of a batch seeds the next, checkpoints after every generation, and the files
+//! of a run folder. A resumed run continues bit-for-bit where the checkpoint left off.
+//!
+//! Folder layout (`results/<scenario>/<run>/`): `scenario.ron` (resolved, overrides applied),
+//! `run.json`, `history.csv`, `best.par`, `best.ron`, `checkpoint.json`, `log.txt`.
+
+use crate::evaluate::Evaluator;
+use crate::objective::Score;
+use crate::optim::cmaes::CmaEs;
+use crate::output::write_atomic;
+use crate::params::ParFile;
+use crate::scenario::Scenario;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// One CMA-ES member of a batch.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Member {
+    /// Its optimiser state.
+    pub es: CmaEs,
+    /// Best parameter vector found by this member.
+    pub best_x: Vec<f64>,
+    /// Its score (None before the first generation).
+    pub best: Option<f64>,
+    /// Generations done in this round.
+    pub generations: u64,
+    /// Best score and generation at the start of the current stall window.
+    pub stall_reference: (Option<f64>, u64),
+    /// Why the member stopped, once it has.
+    pub done: Option<String>,
+}
+
+/// One line of `history.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HistoryRow {
+    /// Round (0-based).
+    pub round: usize,
+    /// Batch member (0-based).
+    pub member: usize,
+    /// Generation within the round (1-based).
+    pub generation: u64,
+    /// Evaluations of the whole run so far.
+    pub evaluations: u64,
+    /// Member's best score so far.
+    pub best: f64,
+    /// Best score of this generation.
+    pub generation_best: f64,
+    /// Median score of this generation.
+    pub median: f64,
+    /// CMA-ES step size σ after the update.
+    pub sigma: f64,
+    /// Evaluations per second of wall time in this generation (the only non-deterministic column).
+    pub evals_per_s: f64,
+}
+
+/// The best individual of the run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Best {
+    /// Parameter values.
+    pub x: Vec<f64>,
+    /// Distribution mean of its member when it was found.
+    pub mean: Vec<f64>,
+    /// Distribution std of its member when it was found.
+    pub std: Vec<f64>,
+    /// Its score with breakdown.
+    pub score: Score,
+    /// Round, member and generation that found it.
+    pub found: (usize, usize, u64),
+}
+
+/// Everything needed to continue a run exactly.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// Format version.
+    pub format: u32,
+    /// Hash of the resolved scenario.
+    pub scenario_hash: u64,
+    /// Current round.
+    pub round: usize,
+    /// Generations per member and round.
+    pub generation_limit: u64,
+    /// Batch members of the current round.
+    pub members: Vec<Member>,
+    /// All history rows so far.
+    pub history: Vec<HistoryRow>,
+    /// Best so far.
+    pub best: Option<Best>,
+    /// Evaluations so far.
+    pub evaluations: u64,
+    /// Whether the run is complete.
+    pub finished: bool,
+}
+
+/// Problems running or resuming.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A file or folder could not be written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// Path.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The checkpoint cannot be used.
+    #[error(
+        "{path}: the checkpoint is corrupted or truncated ({message}); nothing was overwritten"
+    )]
+    Corrupt {
+        /// Path.
+        path: PathBuf,
+        /// Parser message.
+        message: String,
+    },
+    /// The scenario file of the run no longer matches its checkpoint.
+    #[error("{0}")]
+    Mismatch(String),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
+    move |source| RunError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// How a run reports progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reporter {
+    /// Progress bar on a terminal.
+    Bar,
+    /// One plain line per generation.
+    Lines,
+    /// JSON-lines events on stdout.
+    Json,
+}
+
+/// How a call to [`drive`] ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Outcome {
+    /// All rounds done.
+    Finished,
+    /// Stopped by the interrupt flag after checkpointing.
+    Interrupted,
+}
+
+/// Seed of batch member `k` in round `r`.
+pub fn member_seed(base: u64, round: usize, k: usize) -> u64 {
+    crate::scenario::fnv1a(format!("{base}/{round}/{k}").as_bytes())
+}
+
+/// A fresh checkpoint for round `round` with members starting from `mean` (std from the scenario).
+fn new_round(s: &Scenario, mean: &[f64], round: usize) -> Vec<Member> {
+    let o = &s.spec.optimizer;
+    let stds: Vec<f64> = s.params.stds().iter().map(|v| v * o.std_scale).collect();
+    (0..o.batch)
+        .map(|k| Member {
+            es: CmaEs::new(
+                mean.to_vec(),
+                &stds,
+                s.params.lower(),
+                s.params.upper(),
+                o.population,
+                member_seed(o.seed, round, k),
+            ),
+            best_x: mean.to_vec(),
+            best: None,
+            generations: 0,
+            stall_reference: (None, 0),
+            done: None,
+        })
+        .collect()
+}
+
+/// The first checkpoint of a run.
+pub fn initial_checkpoint(s: &Scenario) -> Checkpoint {
+    Checkpoint {
+        format: 1,
+        scenario_hash: s.hash,
+        round: 0,
+        generation_limit: s.spec.optimizer.generations,
+        members: new_round(s, &s.params.means(), 0),
+        history: Vec::new(),
+        best: None,
+        evaluations: 0,
+        finished: false,
+    }
+}
+
+/// Reads a checkpoint; a file that does not parse is reported as corrupt.
+pub fn read_checkpoint(dir: &Path) -> Result<Checkpoint, RunError> {
+    let path = dir.join("checkpoint.json");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    serde_json::from_str(&text).map_err(|e| RunError::Corrupt {
+        path,
+        message: e.to_string(),
+    })
+}
+
+/// `history.csv` text.
+pub fn history_csv(rows: &[HistoryRow]) -> String {
+    let mut s = String::from(
+        "round,member,generation,evaluations,best,generation_best,median,sigma,evals_per_s\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{:?},{:?},{:?},{:?},{:.3}",
+            r.round,
+            r.member,
+            r.generation,
+            r.evaluations,
+            r.best,
+            r.generation_best,
+            r.median,
+            r.sigma,
+            r.evals_per_s
+        );
+    }
+    s
+}
+
+/// The best individual as a `.par` file (value = best, mean/std = its member's distribution).
+pub fn best_par(s: &Scenario, best: &Best) -> ParFile {
+    ParFile::new(&s.params, &best.x, &best.mean, &best.std)
+}
+
+/// The best individual as RON: parameters by name and the score breakdown.
+pub fn best_ron(s: &Scenario, best: &Best) -> String {
+    #[derive(Serialize)]
+    struct BestFile<'a> {
+        scenario: &'a str,
+        score: &'a Score,
+        parameters: std::collections::BTreeMap<&'a str, f64>,
+    }
+    let parameters = s
+        .params
+        .params
+        .iter()
+        .zip(&best.x)
+        .map(|(p, &v)| (p.name.as_str(), v))
+        .collect();
+    let file = BestFile {
+        scenario: &s.spec.name,
+        score: &best.score,
+        parameters,
+    };
+    ron::ser::to_string_pretty(&file, ron::ser::PrettyConfig::default()).unwrap_or_default()
+}
+
+fn log(dir: &Path, line: &str) {
+    if let Ok(mut f) = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("log.txt"))
+    {
+        let _ = writeln!(f, "{line}");
+    }
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+/// Writes history, best files (when `improved`) and the checkpoint, each atomically.
+fn save(dir: &Path, s: &Scenario, cp: &Checkpoint, improved: bool) -> Result<(), RunError> {
+    let p = dir.join("history.csv");
+    write_atomic(&p, history_csv(&cp.history).as_bytes()).map_err(io(&p))?;
+    if improved && let Some(best) = &cp.best {
+        let p = dir.join("best.par");
+        write_atomic(&p, best_par(s, best).to_text().as_bytes()).map_err(io(&p))?;
+        let p = dir.join("best.ron");
+        write_atomic(&p, best_ron(s, best).as_bytes()).map_err(io(&p))?;
+    }
+    let p = dir.join("checkpoint.json");
+    let text = serde_json::to_string(cp).expect("checkpoint serialises");
+    write_atomic(&p, text.as_bytes()).map_err(io(&p))
+}
+
+/// Advances one generation of every active member: asks, evaluates all candidates in parallel,
+/// tells, records history. Returns whether the run's best improved.
+fn generation(cp: &mut Checkpoint, ev: &Evaluator, pool: &rayon::ThreadPool, dir: &Path) -> bool {
+    let s = ev.scenario();
+    let start = Instant::now();
+    let active: Vec<usize> = (0..cp.members.len())
+        .filter(|&k| cp.members[k].done.is_none())
+        .collect();
+    let asked: Vec<(usize, Vec<f64>)> = active
+        .iter()
+        .flat_map(|&k| cp.members[k].es.ask().into_iter().map(move |x| (k, x)))
+        .collect();
+    let scores: Vec<Score> =
+        pool.install(|| asked.par_iter().map(|(_, x)| ev.evaluate(x)).collect());
+    let rate = asked.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
+    let mut improved = false;
+    for &k in &active {
+        let idx: Vec<usize> = (0..asked.len()).filter(|&i| asked[i].0 == k).collect();
+        let totals: Vec<f64> = idx.iter().map(|&i| scores[i].total).collect();
+        for &i in &idx {
+            if scores[i].terms.is_empty() {
+                log(
+                    dir,
+                    &format!(
+                        "round {} member {k} generation {}: candidate failed: {}",
+                        cp.round,
+                        cp.members[k].generations + 1,
+                        scores[i].reason.as_deref().unwrap_or("?")
+                    ),
+                );
+            }
+        }
+        let m = &mut cp.members[k];
+        m.es.tell(&totals).expect("scores are finite and complete");
+        m.generations += 1;
+        cp.evaluations += totals.len() as u64;
+        let (gi, &gen_best) = totals
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(b.1))
+            .expect("λ ≥ 2");
+        if m.best.is_none_or(|b| gen_best < b) {
+            m.best = Some(gen_best);
+            m.best_x = asked[idx[gi]].1.clone();
+        }
+        if cp.best.as_ref().is_none_or(|b| gen_best < b.score.total) {
+            cp.best = Some(Best {
+                x: asked[idx[gi]].1.clone(),
+                mean: m.es.mean.iter().copied().collect(),
+                std: m.es.stds(),
+                score: scores[idx[gi]].clone(),
+                found: (cp.round, k, m.generations),
+            });
+            improved = true;
+        }
+        cp.history.push(HistoryRow {
+            round: cp.round,
+            member: k,
+            generation: m.generations,
+            evaluations: cp.evaluations,
+            best: m.best.unwrap_or(gen_best),
+            generation_best: gen_best,
+            median: median(&totals),
+            sigma: m.es.sigma,
+            evals_per_s: rate,
+        });
+        let o = &s.spec.optimizer;
+        if m.generations >= cp.generation_limit {
+            m.done = Some(format!("reached {} generations", cp.generation_limit));
+        } else if o.stall_generations > 0
+            && m.generations - m.stall_reference.1 >= o.stall_generations
+        {
+            let best = m.best.unwrap_or(gen_best);
+            if let (Some(reference), _) = m.stall_reference
+                && reference - best < o.min_improvement * reference.abs()
+            {
+                m.done = Some(format!(
+                    "improved less than {} over {} generations",
+                    o.min_improvement, o.stall_generations
+                ));
+            } else {
+                m.stall_reference = (Some(best), m.generations);
+            }
+        }
+    }
+    improved
+}
+
+/// Runs (or continues) the optimisation in `dir` until finished or interrupted.
+pub fn drive(
+    cp: &mut Checkpoint,
+    ev: &Evaluator,
+    dir: &Path,
+    reporter: Reporter,
+    interrupt: &Arc<AtomicBool>,
+) -> Result<Outcome, RunError> {
+    let s = ev.scenario();
+    let threads = s.spec.optimizer.threads;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
+    let total = s.spec.optimizer.rounds as u64 * cp.generation_limit;
+    let bar = (reporter == Reporter::Bar).then(|| {
+        let b = indicatif::ProgressBar::new(total);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} generations  {msg}  [{elapsed} < {eta}]",
+            )
+            .expect("valid template"),
+        );
+        b
+    });
+    while !cp.finished {
+        let improved = generation(cp, ev, &pool, dir);
+        if cp.members.iter().all(|m| m.done.is_some()) {
+            let best = cp
+                .best
+                .as_ref()
+                .map(|b| b.x.clone())
+                .unwrap_or_else(|| s.params.means());
+            for (k, m) in cp.members.iter().enumerate() {
+                log(
+                    dir,
+                    &format!(
+                        "round {} member {k}: {} (best {:?})",
+                        cp.round,
+                        m.done.as_deref().unwrap_or(""),
+                        m.best
+                    ),
+                );
+            }
+            if cp.round + 1 < s.spec.optimizer.rounds {
+                cp.round += 1;
+                cp.members = new_round(s, &best, cp.round);
+                log(
+                    dir,
+                    &format!("round {} starts from the best so far", cp.round),
+                );
+            } else {
+                cp.finished = true;
+            }
+        }
+        save(dir, s, cp, improved)?;
+        let row = cp.history.last().expect("a generation ran");
+        let best = cp.best.as_ref().map_or(f64::INFINITY, |b| b.score.total);
+        let done_generations = cp.round as u64 * cp.generation_limit
+            + cp.members.iter().map(|m| m.generations).max().unwrap_or(0);
+        match reporter {
+            Reporter::Bar => {
+                if let Some(b) = &bar {
+                    b.set_position(done_generations.min(total));
+                    b.set_message(format!(
+                        "best {best:.4}  σ {:.3e}  {:.1} evals/s",
+                        row.sigma, row.evals_per_s
+                    ));
+                }
+            }
+            Reporter::Lines => println!(
+                "round {} generation {:>4}  evaluations {:>7}  best {:.6}  median {:.6}  sigma {:.3e}  {:.1} evals/s",
+                row.round,
+                row.generation,
+                row.evaluations,
+                best,
+                row.median,
+                row.sigma,
+                row.evals_per_s
+            ),
+            Reporter::Json => println!(
+                "{}",
+                serde_json::json!({"event": "generation", "round": row.round, "generation": row.generation,
+                    "evaluations": row.evaluations, "best": best, "median": row.median, "sigma": row.sigma,
+                    "evals_per_s": row.evals_per_s, "improved": improved})
+            ),
+        }
+        if interrupt.load(Ordering::SeqCst) && !cp.finished {
+            log(
+                dir,
+                &format!(
+                    "interrupted after {} evaluations; checkpoint written",
+                    cp.evaluations
+                ),
+            );
+            if let Some(b) = &bar {
+                b.abandon();
+            }
+            return Ok(Outcome::Interrupted);
+        }
+    }
+    if let Some(b) = &bar {
+        b.finish();
+    }
+    log(
+        dir,
+        &format!("finished after {} evaluations", cp.evaluations),
+    );
+    Ok(Outcome::Finished)
+}
+
+/// Creates a run folder and writes `scenario.ron` and `run.json`.
+pub fn create_run_dir(s: &Scenario, root: &Path, name: &str) -> Result<PathBuf, RunError> {
+    let dir = root.join(&s.spec.name).join(name);
+    if dir.join("checkpoint.json").exists() {
+        return Err(RunError::Mismatch(format!(
+            "{} already holds a run; choose another --name or resume it",
+            dir.display()
+        )));
+    }
+    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let p = dir.join("scenario.ron");
+    write_atomic(&p, s.resolved_text().as_bytes()).map_err(io(&p))?;
+    let info = serde_json::json!({
+        "program": "sts-opt",
+        "version": env!("CARGO_PKG_VERSION"),
+        "scenario": s.path.display().to_string(),
+        "scenario_hash": format!("{:016x}", s.hash),
+        "model": s.model_path.display().to_string(),
+        "seed": s.spec.optimizer.seed,
+        "overrides": s.overrides,
+        "parameters": s.params.len(),
+        "unmatched_init_names": s.unmatched_init,
+        "start_time": utc_now(),
+    });
+    let p = dir.join("run.json");
+    write_atomic(
+        &p,
+        serde_json::to_string_pretty(&info)
+            .expect("json")
+            .as_bytes(),
+    )
+    .map_err(io(&p))?;
+    Ok(dir)
+}
+
+/// Current UTC time as `YYYY-MM-DDTHH:MM:SSZ`.
+pub fn utc_now() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    // Civil-from-days (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}

@@ -1,0 +1,267 @@
+//! Free parameters: their definitions (initial mean, std, bounds), the parameter vector, and the
+//! SCONE-style `.par` file (`name value mean std`, one per line).
+
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::fmt::Write as _;
+
+/// Initial distribution and bounds of one parameter, written `(mean, std, min, max)` in scenarios.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ParamInit(pub f64, pub f64, pub f64, pub f64);
+
+impl ParamInit {
+    /// Initial mean.
+    pub fn mean(&self) -> f64 {
+        self.0
+    }
+    /// Initial standard deviation (0 locks the parameter).
+    pub fn std(&self) -> f64 {
+        self.1
+    }
+    /// Lower bound.
+    pub fn min(&self) -> f64 {
+        self.2
+    }
+    /// Upper bound.
+    pub fn max(&self) -> f64 {
+        self.3
+    }
+}
+
+/// A named parameter with its initial distribution and bounds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParamDef {
+    /// Hierarchical, stable name (`phase1.vasti_r.KL`).
+    pub name: String,
+    /// Initial mean.
+    pub mean: f64,
+    /// Initial standard deviation.
+    pub std: f64,
+    /// Lower bound.
+    pub min: f64,
+    /// Upper bound.
+    pub max: f64,
+}
+
+/// The ordered set of free parameters of a scenario.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ParameterSpace {
+    /// Parameters in vector order.
+    pub params: Vec<ParamDef>,
+}
+
+/// Problems with parameter definitions or files.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    /// min > max, a non-finite value, or a negative std.
+    #[error("parameter `{name}`: {message}")]
+    Invalid {
+        /// Parameter name.
+        name: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The same name twice.
+    #[error("parameter `{0}` is defined twice")]
+    Duplicate(String),
+    /// A `.par` line that does not parse.
+    #[error("{file}:{line}: {message}")]
+    Format {
+        /// File name.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl ParameterSpace {
+    /// Adds a parameter; names must be unique, min ≤ max, std ≥ 0, mean inside the bounds.
+    pub fn add(&mut self, name: String, init: ParamInit) -> Result<usize, ParamError> {
+        let bad = |message: String| ParamError::Invalid {
+            name: name.clone(),
+            message,
+        };
+        let ParamInit(mean, std, min, max) = init;
+        if ![mean, std, min, max].iter().all(|v| v.is_finite()) {
+            return Err(bad(format!(
+                "(mean, std, min, max) must be finite, found ({mean}, {std}, {min}, {max})"
+            )));
+        }
+        if min > max {
+            return Err(bad(format!("min {min} > max {max}")));
+        }
+        if std < 0.0 {
+            return Err(bad(format!("std {std} is negative")));
+        }
+        if mean < min || mean > max {
+            return Err(bad(format!("mean {mean} lies outside [{min}, {max}]")));
+        }
+        if self.index(&name).is_some() {
+            return Err(ParamError::Duplicate(name));
+        }
+        self.params.push(ParamDef {
+            name,
+            mean,
+            std,
+            min,
+            max,
+        });
+        Ok(self.params.len() - 1)
+    }
+
+    /// Index of a parameter by name.
+    pub fn index(&self, name: &str) -> Option<usize> {
+        self.params.iter().position(|p| p.name == name)
+    }
+
+    /// Number of parameters.
+    pub fn len(&self) -> usize {
+        self.params.len()
+    }
+
+    /// Whether there are no parameters.
+    pub fn is_empty(&self) -> bool {
+        self.params.is_empty()
+    }
+
+    /// Initial means.
+    pub fn means(&self) -> Vec<f64> {
+        self.params.iter().map(|p| p.mean).collect()
+    }
+
+    /// Initial standard deviations.
+    pub fn stds(&self) -> Vec<f64> {
+        self.params.iter().map(|p| p.std).collect()
+    }
+
+    /// Lower bounds.
+    pub fn lower(&self) -> Vec<f64> {
+        self.params.iter().map(|p| p.min).collect()
+    }
+
+    /// Upper bounds.
+    pub fn upper(&self) -> Vec<f64> {
+        self.params.iter().map(|p| p.max).collect()
+    }
+
+    /// Applies a parameter file as the initial distribution (mean and std; std 0 locks). Values
+    /// are clamped into the bounds. Returns the file's names that match no parameter.
+    pub fn apply_init(&mut self, file: &ParFile) -> Vec<String> {
+        let mut unmatched = Vec::new();
+        for e in &file.entries {
+            match self.params.iter_mut().find(|p| p.name == e.name) {
+                Some(p) => {
+                    p.mean = e.mean.clamp(p.min, p.max);
+                    p.std = e.std.max(0.0);
+                }
+                None => unmatched.push(e.name.clone()),
+            }
+        }
+        unmatched
+    }
+}
+
+/// One line of a `.par` file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParEntry {
+    /// Parameter name.
+    pub name: String,
+    /// The individual's value (what evaluation uses).
+    pub value: f64,
+    /// Distribution mean (what a new optimisation starts from).
+    pub mean: f64,
+    /// Distribution standard deviation (0 locks the parameter).
+    pub std: f64,
+}
+
+/// A SCONE-style parameter file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ParFile {
+    /// Entries in file order.
+    pub entries: Vec<ParEntry>,
+}
+
+impl ParFile {
+    /// Builds a file from names, values, means and stds.
+    pub fn new(space: &ParameterSpace, values: &[f64], means: &[f64], stds: &[f64]) -> Self {
+        Self {
+            entries: space
+                .params
+                .iter()
+                .enumerate()
+                .map(|(i, p)| ParEntry {
+                    name: p.name.clone(),
+                    value: values[i],
+                    mean: means[i],
+                    std: stds[i],
+                })
+                .collect(),
+        }
+    }
+
+    /// The file text: `name value mean std`, values written so they read back bit-exactly.
+    pub fn to_text(&self) -> String {
+        let width = self.entries.iter().map(|e| e.name.len()).max().unwrap_or(0);
+        let mut s = String::new();
+        for e in &self.entries {
+            let _ = writeln!(
+                s,
+                "{:<width$} {:?} {:?} {:?}",
+                e.name, e.value, e.mean, e.std
+            );
+        }
+        s
+    }
+
+    /// Parses `.par` text; `#` and `;` start comments; `file` is used in messages.
+    pub fn parse(text: &str, file: &str) -> Result<Self, ParamError> {
+        let mut entries = Vec::new();
+        let mut seen = HashMap::new();
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.split(['#', ';']).next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let err = |message: String| ParamError::Format {
+                file: file.to_string(),
+                line: i + 1,
+                message,
+            };
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            if fields.len() < 2 || fields.len() > 4 {
+                return Err(err(format!(
+                    "expected `name value mean std`, found {} fields",
+                    fields.len()
+                )));
+            }
+            let num = |k: usize| -> Result<f64, ParamError> {
+                fields[k]
+                    .parse::<f64>()
+                    .map_err(|_| err(format!("`{}` is not a number", fields[k])))
+            };
+            let value = num(1)?;
+            let mean = if fields.len() > 2 { num(2)? } else { value };
+            let std = if fields.len() > 3 { num(3)? } else { 0.0 };
+            if seen.insert(fields[0].to_string(), i).is_some() {
+                return Err(err(format!("parameter `{}` appears twice", fields[0])));
+            }
+            entries.push(ParEntry {
+                name: fields[0].to_string(),
+                value,
+                mean,
+                std,
+            });
+        }
+        Ok(Self { entries })
+    }
+
+    /// Value of a parameter by name.
+    pub fn value(&self, name: &str) -> Option<f64> {
+        self.entries
+            .iter()
+            .find(|e| e.name == name)
+            .map(|e| e.value)
+    }
+}

@@ -1,0 +1,341 @@
+//! The two-phase reflex controller (methods §4): constant excitation, delayed monosynaptic and
+//! antagonist length/velocity/force feedback, vestibular pelvis-tilt feedback, and trunk PD torques
+//! on the lumbar and thorax orientation. Phase 1 runs until the transition time, phase 2 after.
+//!
+//! [`ControllerLayout`] is resolved once per scenario (which reflexes exist, their sensor channels,
+//! delays and parameter indices); [`ControllerLayout::bind`] turns a parameter vector into a
+//! [`ReflexController`] that runs allocation-free inside the simulation step.
+
+use crate::model::Model;
+use crate::sim::coords::decompose;
+use crate::sim::{Controller, SimState};
+use rapier3d_f64::na::Vector3;
+
+/// Which gain of a reflex a parameter sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Gain {
+    /// Constant excitation C0.
+    C0,
+    /// Length gain KL.
+    KL,
+    /// Velocity gain KV.
+    KV,
+    /// Force gain KF.
+    KF,
+    /// Position gain KP.
+    KP,
+    /// Position offset P0.
+    P0,
+}
+
+/// A gain's parameter index per phase (None: the gain is absent and contributes nothing).
+pub type PhaseIndices = [Option<usize>; 2];
+
+/// A resolved muscle reflex: target muscle, source muscle, delay, and parameters.
+#[derive(Debug, Clone)]
+pub struct MuscleReflexLayout {
+    /// Target muscle index.
+    pub target: usize,
+    /// Source muscle index (= target for monosynaptic).
+    pub source: usize,
+    /// Delay in s.
+    pub delay: f64,
+    /// KL per phase.
+    pub kl: PhaseIndices,
+    /// KV per phase.
+    pub kv: PhaseIndices,
+    /// KF per phase.
+    pub kf: PhaseIndices,
+}
+
+/// A resolved vestibular reflex on a DoF angle (pelvis tilt).
+#[derive(Debug, Clone)]
+pub struct VestibularLayout {
+    /// Target muscle index.
+    pub target: usize,
+    /// Sensed DoF index.
+    pub dof: usize,
+    /// Delay in s.
+    pub delay: f64,
+    /// P0 per phase (rad).
+    pub p0: PhaseIndices,
+    /// KP per phase.
+    pub kp: PhaseIndices,
+    /// KV per phase.
+    pub kv: PhaseIndices,
+}
+
+/// A resolved trunk PD torque on an actuator from a body's world orientation about one axis.
+#[derive(Debug, Clone)]
+pub struct TrunkLayout {
+    /// Actuator index in the model.
+    pub actuator: usize,
+    /// Sensed body index.
+    pub body: usize,
+    /// Which Euler angle of the body's world orientation (ZXY): 0 = z (sagittal), 1 = x, 2 = y.
+    pub axis: usize,
+    /// Delay in s.
+    pub delay: f64,
+    /// P0 per phase (rad).
+    pub p0: PhaseIndices,
+    /// KP per phase (Nm/rad).
+    pub kp: PhaseIndices,
+    /// KV per phase (Nm·s/rad).
+    pub kv: PhaseIndices,
+}
+
+/// Everything needed to build a controller from a parameter vector.
+#[derive(Debug, Clone)]
+pub struct ControllerLayout {
+    /// Parameter index of the phase transition time (s).
+    pub transition: usize,
+    /// L0 of the length feedback.
+    pub length_offset: f64,
+    /// C0 parameter per muscle per phase.
+    pub c0: Vec<PhaseIndices>,
+    /// Muscle reflexes.
+    pub muscle_reflexes: Vec<MuscleReflexLayout>,
+    /// Vestibular reflexes.
+    pub vestibular: Vec<VestibularLayout>,
+    /// Trunk PD torques.
+    pub trunk: Vec<TrunkLayout>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct MonoGains {
+    kl: f64,
+    kv: f64,
+    kf: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct PdGains {
+    p0: f64,
+    kp: f64,
+    kv: f64,
+}
+
+/// Sensor channels: per muscle (L, V, F), then per vestibular DoF (q, q̇) and per trunk (θ, ω).
+#[derive(Debug, Clone)]
+struct SensorHistory {
+    channels: usize,
+    capacity: usize,
+    /// Ring buffer, `capacity` rows of `channels` values.
+    data: Vec<f64>,
+    /// Number of samples pushed so far.
+    count: usize,
+    /// Spacing of samples in s.
+    spacing: f64,
+}
+
+impl SensorHistory {
+    fn new(channels: usize, max_delay: f64, spacing: f64) -> Self {
+        let capacity = (max_delay / spacing).ceil() as usize + 3;
+        Self {
+            channels,
+            capacity,
+            data: vec![0.0; channels * capacity],
+            count: 0,
+            spacing,
+        }
+    }
+
+    fn push(&mut self, values: &[f64]) {
+        let row = self.count % self.capacity;
+        self.data[row * self.channels..(row + 1) * self.channels].copy_from_slice(values);
+        self.count += 1;
+    }
+
+    fn sample(&self, index: usize, channel: usize) -> f64 {
+        self.data[(index % self.capacity) * self.channels + channel]
+    }
+
+    /// Value of `channel` at `delay` s before the newest sample, interpolated linearly; before the
+    /// first sample, the first sample.
+    fn delayed(&self, channel: usize, delay: f64) -> f64 {
+        let newest = self.count - 1;
+        let back = delay / self.spacing;
+        let at = newest as f64 - back;
+        if at <= 0.0 {
+            return self.sample(0, channel);
+        }
+        let i0 = at.floor() as usize;
+        let frac = at - i0 as f64;
+        let a = self.sample(i0, channel);
+        if frac < 1e-12 {
+            return a;
+        }
+        a + (self.sample(i0 + 1, channel) - a) * frac
+    }
+}
+
+/// A bound two-phase reflex controller.
+#[derive(Debug, Clone)]
+pub struct ReflexController {
+    transition: f64,
+    length_offset: f64,
+    c0: [Vec<f64>; 2],
+    muscle: Vec<(usize, usize, f64, [MonoGains; 2])>,
+    vestibular: Vec<(usize, usize, f64, [PdGains; 2])>,
+    trunk: Vec<(usize, usize, usize, f64, [PdGains; 2])>,
+    optimal_lengths: Vec<f64>,
+    max_forces: Vec<f64>,
+    vestibular_dofs: Vec<usize>,
+    history: SensorHistory,
+    sensors: Vec<f64>,
+}
+
+fn get(x: &[f64], idx: &PhaseIndices, phase: usize) -> f64 {
+    idx[phase].map_or(0.0, |i| x[i])
+}
+
+impl ControllerLayout {
+    /// Binds parameter values `x` into a controller for `model` (sensor spacing = the time step).
+    pub fn bind(&self, model: &Model, x: &[f64]) -> ReflexController {
+        let n = model.muscles.len();
+        let c0 = [0, 1].map(|p| (0..n).map(|m| get(x, &self.c0[m], p)).collect());
+        let muscle = self
+            .muscle_reflexes
+            .iter()
+            .map(|r| {
+                let g = [0, 1].map(|p| MonoGains {
+                    kl: get(x, &r.kl, p),
+                    kv: get(x, &r.kv, p),
+                    kf: get(x, &r.kf, p),
+                });
+                (r.target, r.source, r.delay, g)
+            })
+            .collect();
+        let mut vestibular_dofs: Vec<usize> = Vec::new();
+        let vestibular = self
+            .vestibular
+            .iter()
+            .map(|v| {
+                let slot = vestibular_dofs
+                    .iter()
+                    .position(|&d| d == v.dof)
+                    .unwrap_or_else(|| {
+                        vestibular_dofs.push(v.dof);
+                        vestibular_dofs.len() - 1
+                    });
+                let g = [0, 1].map(|p| PdGains {
+                    p0: get(x, &v.p0, p),
+                    kp: get(x, &v.kp, p),
+                    kv: get(x, &v.kv, p),
+                });
+                (v.target, slot, v.delay, g)
+            })
+            .collect();
+        let trunk = self
+            .trunk
+            .iter()
+            .map(|t| {
+                let g = [0, 1].map(|p| PdGains {
+                    p0: get(x, &t.p0, p),
+                    kp: get(x, &t.kp, p),
+                    kv: get(x, &t.kv, p),
+                });
+                (t.actuator, t.body, t.axis, t.delay, g)
+            })
+            .collect::<Vec<_>>();
+        let channels = 3 * n + 2 * vestibular_dofs.len() + 2 * self.trunk.len();
+        let max_delay = self
+            .muscle_reflexes
+            .iter()
+            .map(|r| r.delay)
+            .chain(self.vestibular.iter().map(|v| v.delay))
+            .chain(self.trunk.iter().map(|t| t.delay))
+            .fold(0.0, f64::max);
+        ReflexController {
+            transition: x[self.transition],
+            length_offset: self.length_offset,
+            c0,
+            muscle,
+            vestibular,
+            trunk,
+            optimal_lengths: model
+                .muscles
+                .iter()
+                .map(|m| m.optimal_fibre_length)
+                .collect(),
+            max_forces: model
+                .muscles
+                .iter()
+                .map(|m| m.max_isometric_force)
+                .collect(),
+            vestibular_dofs,
+            history: SensorHistory::new(channels, max_delay, model.time_step),
+            sensors: vec![0.0; channels],
+        }
+    }
+}
+
+/// World orientation angles (ZXY: sagittal z, frontal x, transverse y) of a body and the
+/// matching world angular-velocity components.
+fn body_orientation(state: &SimState, body: usize) -> ([f64; 3], [f64; 3]) {
+    let axes = [Vector3::z(), Vector3::x(), Vector3::y()];
+    let angles = decompose(&axes, &state.body_poses[body].rotation.to_rotation_matrix());
+    let w = state.body_angvel[body];
+    (angles, [w.z, w.x, w.y])
+}
+
+impl ReflexController {
+    /// The phase (0 or 1) at time `t` s.
+    pub fn phase(&self, t: f64) -> usize {
+        usize::from(t >= self.transition)
+    }
+
+    fn record_sensors(&mut self, state: &SimState) {
+        let n = self.optimal_lengths.len();
+        for m in 0..n {
+            let out = &state.muscles[m];
+            self.sensors[3 * m] = out.fibre_length / self.optimal_lengths[m];
+            self.sensors[3 * m + 1] = out.fibre_velocity / self.optimal_lengths[m];
+            self.sensors[3 * m + 2] = out.force / self.max_forces[m];
+        }
+        let mut k = 3 * n;
+        for &d in &self.vestibular_dofs {
+            self.sensors[k] = state.q[d];
+            self.sensors[k + 1] = state.qdot[d];
+            k += 2;
+        }
+        for t in &self.trunk {
+            let (angles, rates) = body_orientation(state, t.1);
+            self.sensors[k] = angles[t.2];
+            self.sensors[k + 1] = rates[t.2];
+            k += 2;
+        }
+        self.history.push(&self.sensors);
+    }
+}
+
+impl Controller for ReflexController {
+    fn control(&mut self, state: &SimState, excitations: &mut [f64], torques: &mut [f64]) {
+        self.record_sensors(state);
+        let phase = self.phase(state.time);
+        let n = self.optimal_lengths.len();
+        excitations.copy_from_slice(&self.c0[phase]);
+        let h = &self.history;
+        for &(target, source, delay, gains) in &self.muscle {
+            let g = gains[phase];
+            let l = h.delayed(3 * source, delay);
+            let v = h.delayed(3 * source + 1, delay);
+            let f = h.delayed(3 * source + 2, delay);
+            excitations[target] += g.kl * (l - self.length_offset) + g.kv * v.max(0.0) + g.kf * f;
+        }
+        for &(target, slot, delay, gains) in &self.vestibular {
+            let g = gains[phase];
+            let q = h.delayed(3 * n + 2 * slot, delay);
+            let qd = h.delayed(3 * n + 2 * slot + 1, delay);
+            excitations[target] += g.kp * (g.p0 - q) - g.kv * qd;
+        }
+        torques.fill(0.0);
+        let base = 3 * n + 2 * self.vestibular_dofs.len();
+        for (k, &(actuator, _, _, delay, gains)) in self.trunk.iter().enumerate() {
+            let g = gains[phase];
+            let theta = h.delayed(base + 2 * k, delay);
+            let omega = h.delayed(base + 2 * k + 1, delay);
+            torques[actuator] += g.kp * (g.p0 - theta) - g.kv * omega;
+        }
+    }
+}

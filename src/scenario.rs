@@ -1,0 +1,668 @@
+//! Scenario files (`scenarios/*.ron`): which model, which reflexes with which initial gains,
+//! the objective and the optimiser settings. Loading resolves every name against the model and
+//! builds the parameter space and the controller layout; `key=value` overrides change any setting.
+
+use crate::model::Model;
+use crate::model::load::load_model;
+use crate::objective::{Measures, ObjectiveSpec};
+use crate::params::{ParamInit, ParameterSpace};
+use crate::reflex::{
+    ControllerLayout, MuscleReflexLayout, PhaseIndices, TrunkLayout, VestibularLayout,
+};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A muscle reflex: `source` feedback (itself when absent: monosynaptic) excites `target`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MuscleReflexSpec {
+    /// Target muscle.
+    pub target: String,
+    /// Source muscle (antagonist); None for monosynaptic.
+    #[serde(default)]
+    pub source: Option<String>,
+    /// Neural delay in s.
+    pub delay: f64,
+    /// Constant excitation (monosynaptic entries only).
+    #[serde(default, rename = "C0")]
+    pub c0: Option<ParamInit>,
+    /// Length gain.
+    #[serde(default, rename = "KL")]
+    pub kl: Option<ParamInit>,
+    /// Velocity gain.
+    #[serde(default, rename = "KV")]
+    pub kv: Option<ParamInit>,
+    /// Force gain.
+    #[serde(default, rename = "KF")]
+    pub kf: Option<ParamInit>,
+}
+
+/// A vestibular reflex on a DoF angle: u += KP·(P0 − q) + KV·(0 − q̇).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VestibularSpec {
+    /// Target muscle.
+    pub target: String,
+    /// Sensed DoF (`pelvis_tilt`).
+    pub dof: String,
+    /// Delay in s.
+    pub delay: f64,
+    /// Target angle (rad).
+    #[serde(rename = "P0")]
+    pub p0: ParamInit,
+    /// Position gain.
+    #[serde(rename = "KP")]
+    pub kp: ParamInit,
+    /// Velocity gain.
+    #[serde(rename = "KV")]
+    pub kv: ParamInit,
+}
+
+/// Axis of a body's world orientation (ZXY Euler angles): z sagittal, x frontal, y transverse.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Axis {
+    /// Rotation about z (sagittal plane: extension/flexion).
+    Z,
+    /// Rotation about x (frontal plane: bending).
+    X,
+    /// Rotation about y (transverse plane: rotation).
+    Y,
+}
+
+/// Trunk PD torque: τ = KP·(P0 − θ) + KV·(0 − ω) from a body's delayed world orientation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrunkSpec {
+    /// Actuated DoF whose actuator receives the torque.
+    pub actuator: String,
+    /// Body whose orientation is sensed.
+    pub body: String,
+    /// Orientation axis.
+    pub axis: Axis,
+    /// Delay in s.
+    pub delay: f64,
+    /// Target orientation (rad).
+    #[serde(rename = "P0")]
+    pub p0: ParamInit,
+    /// Position gain (Nm/rad).
+    #[serde(rename = "KP")]
+    pub kp: ParamInit,
+    /// Velocity gain (Nm·s/rad).
+    #[serde(rename = "KV")]
+    pub kv: ParamInit,
+}
+
+/// The two-phase reflex controller.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSpec {
+    /// Left and right share gains (names without the side suffix).
+    #[serde(default)]
+    pub symmetric: bool,
+    /// Phase 1 → 2 transition time (s).
+    pub transition: ParamInit,
+    /// L0 of the length feedback.
+    #[serde(default = "one")]
+    pub length_offset: f64,
+    /// Muscle reflexes.
+    #[serde(default)]
+    pub muscle_reflexes: Vec<MuscleReflexSpec>,
+    /// Vestibular reflexes.
+    #[serde(default)]
+    pub vestibular: Vec<VestibularSpec>,
+    /// Trunk PD torques.
+    #[serde(default)]
+    pub trunk: Vec<TrunkSpec>,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// A passive prosthetic joint whose stiffness (Nm/deg) and damping (Nm·s/deg) are optimised.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProsthesisSpec {
+    /// Short name used in parameter names (`knee` → `prosthesis.knee.stiffness`).
+    pub name: String,
+    /// DoF of a passive joint in the model (`knee_angle_l`).
+    pub dof: String,
+    /// Stiffness in Nm/deg.
+    pub stiffness: ParamInit,
+    /// Damping in Nm·s/deg.
+    pub damping: ParamInit,
+}
+
+/// Optimiser settings.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimizerSpec {
+    /// Base random seed; batch member k of round r uses a seed derived from it.
+    pub seed: u64,
+    /// Population λ (None: 4 + ⌊3 ln n⌋).
+    #[serde(default)]
+    pub population: Option<usize>,
+    /// Multiplier on every parameter's initial std (σ0 = rms of the stds).
+    #[serde(default = "one")]
+    pub std_scale: f64,
+    /// Generations per round and member.
+    pub generations: u64,
+    /// Independent optimisations per round.
+    #[serde(default = "one_usize")]
+    pub batch: usize,
+    /// Rounds; each starts from the best of the previous round's batch.
+    #[serde(default = "one_usize")]
+    pub rounds: usize,
+    /// Stop a member when its best improved by less than `min_improvement` (relative) over
+    /// `stall_generations` generations (0: never).
+    #[serde(default)]
+    pub stall_generations: u64,
+    /// See `stall_generations`.
+    #[serde(default)]
+    pub min_improvement: f64,
+    /// `.par` file (relative to the scenario) whose mean and std initialise the parameters.
+    #[serde(default)]
+    pub init_file: Option<String>,
+    /// Worker threads (0: all cores). Results do not depend on it.
+    #[serde(default)]
+    pub threads: usize,
+}
+
+fn one_usize() -> usize {
+    1
+}
+
+/// A scenario file, written `Scenario(...)`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename = "Scenario")]
+pub struct ScenarioSpec {
+    /// Scenario name (results go to `results/<name>/`).
+    pub name: String,
+    /// Model file, relative to the scenario file.
+    pub model: String,
+    /// Controller.
+    pub controller: ControllerSpec,
+    /// Optimised prosthetic joints.
+    #[serde(default)]
+    pub prosthesis: Vec<ProsthesisSpec>,
+    /// Objective.
+    pub objective: ObjectiveSpec,
+    /// Optimiser.
+    pub optimizer: OptimizerSpec,
+}
+
+/// The file names a scenario with a position (parse error) or a named item (semantic error).
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{file}:{line}:{column}: error: {message}")]
+pub struct ScenarioError {
+    /// File.
+    pub file: PathBuf,
+    /// 1-based line (1 when unknown).
+    pub line: usize,
+    /// 1-based column.
+    pub column: usize,
+    /// What is wrong and what was expected.
+    pub message: String,
+}
+
+/// An optimised prosthetic joint: which passive joint, and the indices of its parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProsthesisBinding {
+    /// Index into the model's passive joints.
+    pub passive_joint: usize,
+    /// Parameter index of the stiffness (Nm/deg).
+    pub stiffness: usize,
+    /// Parameter index of the damping (Nm·s/deg).
+    pub damping: usize,
+}
+
+/// Text to point at (a quoted name) and the message of a scenario problem.
+type Problem = (String, String);
+
+/// Adds (or, for shared symmetric names, reuses) a parameter.
+type AddParam<'a> =
+    dyn FnMut(&mut ParameterSpace, String, ParamInit) -> Result<usize, Problem> + 'a;
+
+/// A scenario resolved against its model.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// The specification after overrides.
+    pub spec: ScenarioSpec,
+    /// Scenario file.
+    pub path: PathBuf,
+    /// Model file.
+    pub model_path: PathBuf,
+    /// The model.
+    pub model: Arc<Model>,
+    /// Free parameters.
+    pub params: ParameterSpace,
+    /// Controller layout.
+    pub layout: ControllerLayout,
+    /// Optimised prosthetic joints.
+    pub prosthesis: Vec<ProsthesisBinding>,
+    /// `.par` names that matched no parameter (from `init_file`).
+    pub unmatched_init: Vec<String>,
+    /// FNV-1a hash of the resolved scenario text, for the record.
+    pub hash: u64,
+    /// The overrides applied, as given.
+    pub overrides: Vec<String>,
+}
+
+fn position(text: &str, needle: &str) -> (usize, usize) {
+    let offset = text.find(needle).unwrap_or(0);
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let column = before
+        .rfind('\n')
+        .map_or(before.len(), |nl| before.len() - nl - 1)
+        + 1;
+    (line, column)
+}
+
+/// A scenario as RON text that reads back identically (struct names, implicit `Some`).
+fn resolved_ron(spec: &ScenarioSpec) -> String {
+    let config = ron::ser::PrettyConfig::default()
+        .struct_names(true)
+        .extensions(ron::extensions::Extensions::IMPLICIT_SOME);
+    ron::ser::to_string_pretty(spec, config).unwrap_or_default()
+}
+
+/// FNV-1a 64-bit hash.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn ron_options() -> ron::Options {
+    ron::Options::default().with_default_extension(
+        ron::extensions::Extensions::IMPLICIT_SOME
+            | ron::extensions::Extensions::UNWRAP_VARIANT_NEWTYPES,
+    )
+}
+
+/// Applies `path=value` to the scenario as a JSON tree (settings by name, list items by index).
+fn apply_override(
+    root: &mut serde_json::Value,
+    path: &str,
+    value: serde_json::Value,
+) -> Result<(), String> {
+    let mut node = root;
+    for (depth, key) in path.split('.').enumerate() {
+        let here = path.split('.').take(depth).collect::<Vec<_>>().join(".");
+        let here = if here.is_empty() {
+            "the scenario".to_string()
+        } else {
+            format!("`{here}`")
+        };
+        node = match node {
+            serde_json::Value::Object(map) => {
+                if !map.contains_key(key) {
+                    let known = map.keys().cloned().collect::<Vec<_>>().join(", ");
+                    return Err(format!("{here} has no setting `{key}` (known: {known})"));
+                }
+                map.get_mut(key).expect("checked")
+            }
+            serde_json::Value::Array(items) => {
+                let len = items.len();
+                let i: usize = key
+                    .parse()
+                    .map_err(|_| format!("{here} is a list: use an index, not `{key}`"))?;
+                items
+                    .get_mut(i)
+                    .ok_or_else(|| format!("index {i} is past the end of {here} ({len} items)"))?
+            }
+            _ => return Err(format!("{here} is a value, not a group of settings")),
+        };
+    }
+    *node = value;
+    Ok(())
+}
+
+/// Loads a scenario file, applies `key=value` overrides, loads its model and resolves everything.
+pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, ScenarioError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+        file: path.to_path_buf(),
+        line: 1,
+        column: 1,
+        message: format!("cannot read scenario file: {e}"),
+    })?;
+    let fail = |needle: &str, message: String| {
+        let (line, column) = position(&text, needle);
+        ScenarioError {
+            file: path.to_path_buf(),
+            line,
+            column,
+            message,
+        }
+    };
+    let mut spec: ScenarioSpec = ron_options().from_str(&text).map_err(|e| ScenarioError {
+        file: path.to_path_buf(),
+        line: e.span.start.line,
+        column: e.span.start.col,
+        message: format!(
+            "{} (expected a scenario as in scenarios/baseline.ron)",
+            e.code
+        ),
+    })?;
+    if !overrides.is_empty() {
+        let mut tree = serde_json::to_value(&spec).map_err(|e| fail("", e.to_string()))?;
+        for o in overrides {
+            let (key, raw) = o
+                .split_once('=')
+                .ok_or_else(|| fail("", format!("override `{o}`: expected key=value")))?;
+            let v: ron::Value = ron_options().from_str(raw).map_err(|e| {
+                fail(
+                    "",
+                    format!("override `{o}`: `{raw}` is not a RON value ({})", e.code),
+                )
+            })?;
+            let v =
+                serde_json::to_value(&v).map_err(|e| fail("", format!("override `{o}`: {e}")))?;
+            apply_override(&mut tree, key, v)
+                .map_err(|m| fail("", format!("override `{o}`: {m}")))?;
+        }
+        spec = serde_json::from_value(tree)
+            .map_err(|e| fail("", format!("after overrides {overrides:?}: {e}")))?;
+    }
+    let dir = path.parent().unwrap_or(Path::new("."));
+    // Paths become absolute so that the resolved scenario a run records works from its folder.
+    let absolute = |rel: &str| -> String {
+        let p = dir.join(rel);
+        std::fs::canonicalize(&p).unwrap_or(p).display().to_string()
+    };
+    spec.model = absolute(&spec.model);
+    if let Some(init) = spec.optimizer.init_file.take() {
+        spec.optimizer.init_file = Some(absolute(&init));
+    }
+    let model_path = PathBuf::from(&spec.model);
+    let loaded = load_model(&model_path).map_err(|e| {
+        fail(
+            &spec.model,
+            format!("model `{}` could not be loaded:\n{e}", spec.model),
+        )
+    })?;
+    let model = loaded.model;
+    let (params, layout, prosthesis) =
+        build_parameters(&spec, &model).map_err(|(needle, msg)| fail(&needle, msg))?;
+    Measures::new(&spec.objective, &model).map_err(|e| fail("objective", e.to_string()))?;
+    check_settings(&spec).map_err(|(needle, msg)| fail(&needle, msg))?;
+    let mut params = params;
+    let mut unmatched_init = Vec::new();
+    if let Some(init) = &spec.optimizer.init_file {
+        let p = dir.join(init);
+        let text = std::fs::read_to_string(&p)
+            .map_err(|e| fail(init, format!("init_file `{}`: {e}", p.display())))?;
+        let par = crate::params::ParFile::parse(&text, &p.display().to_string())
+            .map_err(|e| fail(init, e.to_string()))?;
+        unmatched_init = params.apply_init(&par);
+    }
+    let resolved = resolved_ron(&spec);
+    Ok(Scenario {
+        hash: fnv1a(resolved.as_bytes()),
+        spec,
+        path: path.to_path_buf(),
+        model_path,
+        model: Arc::new(model),
+        params,
+        layout,
+        prosthesis,
+        unmatched_init,
+        overrides: overrides.to_vec(),
+    })
+}
+
+fn check_settings(spec: &ScenarioSpec) -> Result<(), Problem> {
+    let o = &spec.optimizer;
+    let bad = |k: &str, m: String| Err((k.to_string(), m));
+    if o.generations == 0 {
+        return bad(
+            "generations",
+            "optimizer.generations must be at least 1".into(),
+        );
+    }
+    if o.batch == 0 || o.rounds == 0 {
+        return bad(
+            "batch",
+            "optimizer.batch and optimizer.rounds must be at least 1".into(),
+        );
+    }
+    if o.population.is_some_and(|p| p < 2) {
+        return bad(
+            "population",
+            "optimizer.population must be at least 2".into(),
+        );
+    }
+    if !(o.std_scale.is_finite() && o.std_scale > 0.0) {
+        return bad("std_scale", "optimizer.std_scale must be positive".into());
+    }
+    let ob = &spec.objective;
+    if !(ob.duration.is_finite() && ob.duration > 0.0) {
+        return bad(
+            "duration",
+            "objective.duration must be a positive number of seconds".into(),
+        );
+    }
+    if !ob.failure_score.is_finite() {
+        return bad(
+            "failure_score",
+            "objective.failure_score must be finite".into(),
+        );
+    }
+    Ok(())
+}
+
+fn strip_side(name: &str) -> &str {
+    name.strip_suffix("_r")
+        .or_else(|| name.strip_suffix("_l"))
+        .unwrap_or(name)
+}
+
+/// Builds the parameter space and controller layout; errors name the offending text.
+fn build_parameters(
+    spec: &ScenarioSpec,
+    model: &Model,
+) -> Result<(ParameterSpace, ControllerLayout, Vec<ProsthesisBinding>), Problem> {
+    let c = &spec.controller;
+    let mut space = ParameterSpace::default();
+    let sym = c.symmetric;
+    let side = |n: &str| {
+        if sym {
+            strip_side(n).to_string()
+        } else {
+            n.to_string()
+        }
+    };
+    // Adds a parameter, or reuses it when symmetric sides share the name with identical init.
+    let mut add =
+        |space: &mut ParameterSpace, name: String, init: ParamInit| -> Result<usize, Problem> {
+            if let Some(i) = space.index(&name) {
+                if sym {
+                    return Ok(i);
+                }
+                return Err((name.clone(), format!("parameter `{name}` is defined twice")));
+            }
+            space.add(name.clone(), init).map_err(|e| {
+                (
+                    name.rsplit('.').nth(1).unwrap_or(&name).to_string(),
+                    e.to_string(),
+                )
+            })
+        };
+    let transition = add(&mut space, "transition".into(), c.transition)?;
+    let muscle = |n: &str| {
+        model.muscle_index(n).ok_or_else(|| {
+            (
+                format!("\"{n}\""),
+                format!(
+                    "controller references a missing muscle `{n}` (model `{}` has: {})",
+                    model.name,
+                    model
+                        .muscles
+                        .iter()
+                        .map(|m| m.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )
+        })
+    };
+    let mut c0 = vec![[None, None]; model.muscles.len()];
+    let mut reflexes = Vec::new();
+    let per_phase = |space: &mut ParameterSpace,
+                     add: &mut AddParam,
+                     stem: &str,
+                     gain: &str,
+                     init: Option<ParamInit>|
+     -> Result<PhaseIndices, Problem> {
+        let mut out = [None, None];
+        if let Some(init) = init {
+            for (p, slot) in out.iter_mut().enumerate() {
+                *slot = Some(add(space, format!("phase{}.{stem}.{gain}", p + 1), init)?);
+            }
+        }
+        Ok(out)
+    };
+    for r in &c.muscle_reflexes {
+        let target = muscle(&r.target)?;
+        let source = match &r.source {
+            Some(s) => muscle(s)?,
+            None => target,
+        };
+        if !(r.delay.is_finite() && r.delay >= 0.0) {
+            return Err((
+                format!("\"{}\"", r.target),
+                format!("reflex on `{}`: delay must be ≥ 0 s", r.target),
+            ));
+        }
+        let stem = match &r.source {
+            Some(s) => format!("{}-{}", side(&r.target), side(s)),
+            None => side(&r.target),
+        };
+        if r.source.is_none() {
+            c0[target] = per_phase(&mut space, &mut add, &stem, "C0", r.c0)?;
+        } else if r.c0.is_some() {
+            return Err((
+                format!("\"{}\"", r.target),
+                format!("reflex `{stem}`: C0 belongs to the monosynaptic entry"),
+            ));
+        }
+        reflexes.push(MuscleReflexLayout {
+            target,
+            source,
+            delay: r.delay,
+            kl: per_phase(&mut space, &mut add, &stem, "KL", r.kl)?,
+            kv: per_phase(&mut space, &mut add, &stem, "KV", r.kv)?,
+            kf: per_phase(&mut space, &mut add, &stem, "KF", r.kf)?,
+        });
+    }
+    let mut vestibular = Vec::new();
+    for v in &c.vestibular {
+        let target = muscle(&v.target)?;
+        let dof = model.dof_index(&v.dof).ok_or_else(|| {
+            (
+                format!("\"{}\"", v.dof),
+                format!("vestibular reflex: unknown DoF `{}`", v.dof),
+            )
+        })?;
+        let stem = format!("{}-{}", side(&v.target), v.dof);
+        vestibular.push(VestibularLayout {
+            target,
+            dof,
+            delay: v.delay,
+            p0: per_phase(&mut space, &mut add, &stem, "P0", Some(v.p0))?,
+            kp: per_phase(&mut space, &mut add, &stem, "KP", Some(v.kp))?,
+            kv: per_phase(&mut space, &mut add, &stem, "KV", Some(v.kv))?,
+        });
+    }
+    let mut trunk = Vec::new();
+    for t in &c.trunk {
+        let actuator = model
+            .actuators
+            .iter()
+            .position(|a| model.dofs[a.dof].name == t.actuator)
+            .ok_or_else(|| {
+                (
+                    format!("\"{}\"", t.actuator),
+                    format!(
+                        "trunk controller: `{}` has no actuator in the model",
+                        t.actuator
+                    ),
+                )
+            })?;
+        let body = model.body_index(&t.body).ok_or_else(|| {
+            (
+                format!("\"{}\"", t.body),
+                format!("trunk controller: unknown body `{}`", t.body),
+            )
+        })?;
+        let stem = t.actuator.clone();
+        trunk.push(TrunkLayout {
+            actuator,
+            body,
+            axis: match t.axis {
+                Axis::Z => 0,
+                Axis::X => 1,
+                Axis::Y => 2,
+            },
+            delay: t.delay,
+            p0: per_phase(&mut space, &mut add, &stem, "P0", Some(t.p0))?,
+            kp: per_phase(&mut space, &mut add, &stem, "KP", Some(t.kp))?,
+            kv: per_phase(&mut space, &mut add, &stem, "KV", Some(t.kv))?,
+        });
+    }
+    let mut prosthesis = Vec::new();
+    for p in &spec.prosthesis {
+        let dof = model.dof_index(&p.dof).ok_or_else(|| {
+            (
+                format!("\"{}\"", p.dof),
+                format!("prosthesis `{}`: unknown DoF `{}`", p.name, p.dof),
+            )
+        })?;
+        let pj = model
+            .passive_joints
+            .iter()
+            .position(|j| j.dof == dof)
+            .ok_or_else(|| {
+                (
+                    format!("\"{}\"", p.dof),
+                    format!(
+                        "prosthesis `{}`: `{}` has no passive joint in model `{}`",
+                        p.name, p.dof, model.name
+                    ),
+                )
+            })?;
+        let k = add(
+            &mut space,
+            format!("prosthesis.{}.stiffness", p.name),
+            p.stiffness,
+        )?;
+        let c = add(
+            &mut space,
+            format!("prosthesis.{}.damping", p.name),
+            p.damping,
+        )?;
+        prosthesis.push(ProsthesisBinding {
+            passive_joint: pj,
+            stiffness: k,
+            damping: c,
+        });
+    }
+    let layout = ControllerLayout {
+        transition,
+        length_offset: c.length_offset,
+        c0,
+        muscle_reflexes: reflexes,
+        vestibular,
+        trunk,
+    };
+    Ok((space, layout, prosthesis))
+}
+
+impl Scenario {
+    /// The resolved scenario as RON text (what `results/.../scenario.ron` records).
+    pub fn resolved_text(&self) -> String {
+        resolved_ron(&self.spec)
+    }
+}

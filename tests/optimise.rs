@@ -1,0 +1,508 @@
+//! Reflex controller, objective, run / resume / export / eval.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use sts_opt::evaluate::Evaluator;
+use sts_opt::objective::{Measures, ObjectiveSpec};
+use sts_opt::optim::run::{
+    Outcome, Reporter, RunError, create_run_dir, drive, initial_checkpoint, read_checkpoint,
+};
+use sts_opt::params::{ParFile, ParamError, ParamInit, ParameterSpace};
+use sts_opt::reflex::{ControllerLayout, MuscleReflexLayout, VestibularLayout};
+use sts_opt::scenario::{Scenario, load_scenario};
+use sts_opt::sim::{Controller, SimState};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sts-opt-optimise-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A fast variant of a scenario: short rises, small populations.
+fn quick(file: &str, extra: &[&str]) -> Scenario {
+    let mut o: Vec<String> = [
+        "objective.duration=0.25",
+        "optimizer.population=6",
+        "optimizer.generations=4",
+        "optimizer.batch=2",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    o.extend(extra.iter().map(|s| s.to_string()));
+    load_scenario(&common::path(file), &o).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn parameter_names_follow_the_scheme() {
+    let b = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
+    for name in [
+        "transition",
+        "phase1.vasti.KL",
+        "phase2.vasti-hamstrings.KL",
+        "phase1.glut_max-pelvis_tilt.KP",
+        "phase2.lumbar_extension.KP",
+        "phase1.glut_med.C0",
+    ] {
+        assert!(b.params.index(name).is_some(), "baseline lacks {name}");
+    }
+    assert!(
+        b.params
+            .params
+            .iter()
+            .all(|p| !p.name.contains("_r.") && !p.name.contains("_l.")),
+        "symmetric names carry no side"
+    );
+    let p = load_scenario(&common::path("scenarios/prosthesis.ron"), &[]).unwrap();
+    for name in [
+        "phase1.vasti_r.KL",
+        "phase1.hamstrings_l.C0",
+        "prosthesis.knee.stiffness",
+        "prosthesis.ankle.damping",
+    ] {
+        assert!(p.params.index(name).is_some(), "prosthesis lacks {name}");
+    }
+    assert!(
+        p.params.index("phase1.vasti_l.KL").is_none(),
+        "no reflex for a removed muscle"
+    );
+    assert_eq!(p.prosthesis.len(), 2);
+}
+
+#[test]
+fn par_files_round_trip_bit_exactly() {
+    let s = load_scenario(&common::path("scenarios/prosthesis.ron"), &[]).unwrap();
+    let values: Vec<f64> = s.params.means().iter().map(|v| v + 1.0 / 3.0).collect();
+    let par = ParFile::new(&s.params, &values, &s.params.means(), &s.params.stds());
+    let back = ParFile::parse(&par.to_text(), "x.par").unwrap();
+    assert_eq!(back, par);
+    let mut space = s.params.clone();
+    let mut init = par.clone();
+    init.entries.push(sts_opt::params::ParEntry {
+        name: "phase1.no_such.KL".into(),
+        value: 1.0,
+        mean: 1.0,
+        std: 0.0,
+    });
+    let unmatched = space.apply_init(&init);
+    assert_eq!(unmatched, vec!["phase1.no_such.KL".to_string()]);
+    assert!(matches!(
+        ParFile::parse("a 1 2 3\nb x 1 1\n", "f.par"),
+        Err(ParamError::Format { line: 2, .. })
+    ));
+    assert!(matches!(
+        ParFile::parse("a 1\na 2\n", "f.par"),
+        Err(ParamError::Format { line: 2, .. })
+    ));
+}
+
+#[test]
+fn bad_parameter_definitions_are_refused() {
+    let mut space = ParameterSpace::default();
+    let e = space
+        .add("k".into(), ParamInit(0.5, 0.1, 1.0, 0.0))
+        .unwrap_err();
+    assert_eq!(e.to_string(), "parameter `k`: min 1 > max 0");
+    space
+        .add("k".into(), ParamInit(0.5, 0.1, 0.0, 1.0))
+        .unwrap();
+    assert_eq!(
+        space
+            .add("k".into(), ParamInit(0.5, 0.1, 0.0, 1.0))
+            .unwrap_err(),
+        ParamError::Duplicate("k".into())
+    );
+    // In a scenario file the message names the place.
+    let text = std::fs::read_to_string(common::path("scenarios/baseline.ron")).unwrap();
+    let d = tmp("minmax");
+    let bad = text.replacen("KL: (0.24, 0.024, 0, 10)", "KL: (0.24, 0.024, 10, 0)", 1);
+    std::fs::write(
+        d.join("s.ron"),
+        bad.replace(
+            "models/baseline.ron",
+            &common::path("scenarios/models/baseline.ron")
+                .display()
+                .to_string(),
+        ),
+    )
+    .unwrap();
+    let e = load_scenario(&d.join("s.ron"), &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("phase1.psoas.KL") && e.contains("min 10 > max 0") && e.contains("s.ron:"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_scenario_naming_a_missing_muscle_is_an_error() {
+    let text = std::fs::read_to_string(common::path("scenarios/prosthesis.ron")).unwrap();
+    let d = tmp("missing");
+    let bad = text.replacen("target: \"hamstrings_l\"", "target: \"vasti_l\"", 1);
+    std::fs::write(
+        d.join("s.ron"),
+        bad.replace(
+            "models/prosthesis.ron",
+            &common::path("scenarios/models/prosthesis.ron")
+                .display()
+                .to_string(),
+        ),
+    )
+    .unwrap();
+    let e = load_scenario(&d.join("s.ron"), &[]).unwrap_err();
+    assert!(e.message.contains("missing muscle `vasti_l`"), "{e}");
+    assert!(e.line > 1, "located: {e}");
+}
+
+#[test]
+fn overrides_change_settings_and_reject_unknown_keys() {
+    let s = quick(
+        "scenarios/baseline.ron",
+        &[
+            "objective.task.weight=7.5",
+            "controller.muscle_reflexes.0.delay=0.02",
+        ],
+    );
+    assert_eq!(s.spec.objective.task.weight, 7.5);
+    assert_eq!(s.spec.controller.muscle_reflexes[0].delay, 0.02);
+    let e = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &["objective.tsak.weight=1".into()],
+    )
+    .unwrap_err();
+    assert!(e.message.contains("no setting `tsak`"), "{e}");
+}
+
+/// Controller output for a synthetic state history in which `set` changes the state at `t_step`.
+fn response(
+    layout: &ControllerLayout,
+    x: &[f64],
+    t_step: f64,
+    set: impl Fn(&mut SimState),
+) -> Vec<(f64, f64)> {
+    let m = common::model("scenarios/models/baseline.ron");
+    let mut c = layout.bind(&m, x);
+    let mut state = SimState::new(&m);
+    for out in &mut state.muscles {
+        out.fibre_length = 0.1;
+    }
+    let mut e = vec![0.0; m.muscles.len()];
+    let mut t = vec![0.0; m.actuators.len()];
+    let mut out = Vec::new();
+    for k in 0..200 {
+        state.time = k as f64 * m.time_step;
+        if state.time >= t_step - 1e-12 {
+            set(&mut state);
+        }
+        c.control(&state, &mut e, &mut t);
+        out.push((state.time, e[0]));
+    }
+    out
+}
+
+fn first_change(r: &[(f64, f64)]) -> f64 {
+    r.iter()
+        .find(|(_, v)| (v - r[0].1).abs() > 1e-12)
+        .map(|&(t, _)| t)
+        .expect("output changed")
+}
+
+#[test]
+fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let n = m.muscles.len();
+    let tilt = m.dof_index("pelvis_tilt").unwrap();
+    // x: [transition, KP, P0, KV, KF]
+    let x = [10.0, 1.0, 0.0, 0.0, 2.0];
+    let vest = ControllerLayout {
+        transition: 0,
+        length_offset: 1.0,
+        c0: vec![[None, None]; n],
+        muscle_reflexes: vec![],
+        vestibular: vec![VestibularLayout {
+            target: 0,
+            dof: tilt,
+            delay: 0.045,
+            p0: [Some(2), Some(2)],
+            kp: [Some(1), Some(1)],
+            kv: [Some(3), Some(3)],
+        }],
+        trunk: vec![],
+    };
+    let r = response(&vest, &x, 0.050, |s| s.q[tilt] = 0.3);
+    assert!(
+        (first_change(&r) - 0.095).abs() < 1e-9,
+        "vestibular step seen at {}",
+        first_change(&r)
+    );
+    assert!(
+        (r[150].1 + 0.3).abs() < 1e-12,
+        "u = KP·(P0 − q) = −0.3, got {}",
+        r[150].1
+    );
+    let force = ControllerLayout {
+        vestibular: vec![],
+        muscle_reflexes: vec![MuscleReflexLayout {
+            target: 0,
+            source: 5,
+            delay: 0.020,
+            kl: [None, None],
+            kv: [None, None],
+            kf: [Some(4), Some(4)],
+        }],
+        ..vest.clone()
+    };
+    let max_force = m.muscles[5].max_isometric_force;
+    let r = response(&force, &x, 0.030, |s| s.muscles[5].force = 0.5 * max_force);
+    assert!(
+        (first_change(&r) - 0.050).abs() < 1e-9,
+        "force step seen at {}",
+        first_change(&r)
+    );
+    assert!(
+        (r[100].1 - 1.0).abs() < 1e-12,
+        "u = KF·F = 2·0.5, got {}",
+        r[100].1
+    );
+}
+
+#[test]
+fn the_phase_switches_at_the_transition_time() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let mut c0 = vec![[None, None]; m.muscles.len()];
+    c0[0] = [Some(1), Some(2)];
+    let layout = ControllerLayout {
+        transition: 0,
+        length_offset: 1.0,
+        c0,
+        muscle_reflexes: vec![],
+        vestibular: vec![],
+        trunk: vec![],
+    };
+    let r = response(&layout, &[0.1, 0.2, 0.7], 1.0, |_| ());
+    assert_eq!(r[99].1, 0.2);
+    assert_eq!(r[100].1, 0.7, "phase 2 from t = transition");
+}
+
+fn objective() -> ObjectiveSpec {
+    let s = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
+    let mut o = s.spec.objective.clone();
+    o.duration = 2.0;
+    o
+}
+
+fn term(score: &sts_opt::objective::Score, name: &str) -> f64 {
+    score.terms.iter().find(|t| t.name == name).unwrap().value
+}
+
+#[test]
+fn objective_terms_on_synthetic_trajectories() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let o = objective();
+    let mut measures = Measures::new(&o, &m).unwrap();
+    let ty = m.dof_index("pelvis_ty").unwrap();
+    let knee = m.dof_index("knee_angle_r").unwrap();
+    let knee_l = m.dof_index("knee_angle_l").unwrap();
+    let hip_add = m.dof_index("hip_adduction_l").unwrap();
+    let mut s = SimState::new(&m);
+    for out in &mut s.muscles {
+        out.activation = 0.5;
+        out.excitation = 0.5;
+        out.fibre_length = 0.0;
+    }
+    s.actuator_torques[0] = 10.0;
+    for k in 1..=2000 {
+        s.time = k as f64 * 1e-3;
+        s.q[ty] = 0.78; // 0.10 m below the 0.88 m target
+        s.q[knee] = -2f64.to_radians(); // 3° past the −5° limit
+        s.q[knee_l] = -10f64.to_radians(); // inside
+        s.q[hip_add] = 20f64.to_radians(); // 5° past 15°
+        s.com.y = 1.0;
+        measures.update(&m, &s, 1e-3);
+    }
+    let score = measures.finish(None);
+    // Task: absolute penalty 1 per m below 0.88 m, from 1.5 s on.
+    assert!(
+        (term(&score, "task") - 0.10).abs() < 1e-9,
+        "{}",
+        term(&score, "task")
+    );
+    assert!((term(&score, "knee_overextension") - 3.0).abs() < 1e-6);
+    // Squared penalty 0.01 per deg².
+    assert!((term(&score, "hip_adduction") - 0.25).abs() < 1e-6);
+    assert!((term(&score, "cubed_activation") - 0.125).abs() < 1e-12);
+    assert!((term(&score, "trunk_torque") - 100.0).abs() < 1e-9);
+    assert_eq!(term(&score, "fall"), 0.0);
+    let sum: f64 = score.terms.iter().map(|t| t.weighted).sum();
+    assert_eq!(score.total, sum);
+    // A fall at 1 s loses half the duration; the task penalty of the fall continues.
+    let mut measures = Measures::new(&o, &m).unwrap();
+    let mut s = SimState::new(&m);
+    s.q[ty] = 0.5;
+    for k in 1..=1000 {
+        s.time = k as f64 * 1e-3;
+        measures.update(&m, &s, 1e-3);
+    }
+    let fell = measures.finish(Some("fell".into()));
+    assert!((term(&fell, "fall") - 0.5).abs() < 1e-12);
+    assert!(
+        (term(&fell, "task") - 0.88).abs() < 1e-9,
+        "{}",
+        term(&fell, "task")
+    );
+}
+
+#[test]
+fn basal_metabolic_rate_at_rest() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let s = SimState::new(&m);
+    let mass: Vec<f64> = vec![0.0; m.muscles.len()];
+    let e = sts_opt::objective::metabolic_rate(&m, &s, &mass, 0.5, m.total_mass());
+    assert!((e - 1.51 * m.total_mass()).abs() < 1e-9);
+}
+
+fn history_without_rates(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("history.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+fn run_to_end(s: Scenario, root: &Path, name: &str, interrupt_first: bool) -> PathBuf {
+    let dir = create_run_dir(&s, root, name).unwrap();
+    let mut cp = initial_checkpoint(&s);
+    let ev = Evaluator::new(s);
+    let flag = Arc::new(AtomicBool::new(interrupt_first));
+    let outcome = drive(&mut cp, &ev, &dir, Reporter::Json, &flag).unwrap();
+    if interrupt_first {
+        assert_eq!(outcome, Outcome::Interrupted);
+        let s = load_scenario(&dir.join("scenario.ron"), &[]).unwrap();
+        let mut cp = read_checkpoint(&dir).unwrap();
+        assert_eq!(
+            cp.scenario_hash, s.hash,
+            "the recorded scenario reloads to the same hash"
+        );
+        let ev = Evaluator::new(s);
+        let flag = Arc::new(AtomicBool::new(false));
+        assert_eq!(
+            drive(&mut cp, &ev, &dir, Reporter::Json, &flag).unwrap(),
+            Outcome::Finished
+        );
+    } else {
+        assert_eq!(outcome, Outcome::Finished);
+    }
+    dir
+}
+
+#[test]
+fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
+    let root = tmp("resume");
+    let a = run_to_end(
+        quick("scenarios/baseline.ron", &["optimizer.rounds=2"]),
+        &root,
+        "straight",
+        false,
+    );
+    let b = run_to_end(
+        quick("scenarios/baseline.ron", &["optimizer.rounds=2"]),
+        &root,
+        "resumed",
+        true,
+    );
+    let (ha, hb) = (history_without_rates(&a), history_without_rates(&b));
+    assert_eq!(
+        ha.len(),
+        1 + 2 * 2 * 4,
+        "header + rounds × batch × generations"
+    );
+    assert_eq!(ha, hb);
+    let par = |d: &Path| std::fs::read_to_string(d.join("best.par")).unwrap();
+    assert_eq!(par(&a), par(&b));
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let root = tmp("threads");
+    let a = run_to_end(
+        quick(
+            "scenarios/prosthesis.ron",
+            &["optimizer.threads=1", "optimizer.generations=2"],
+        ),
+        &root,
+        "one",
+        false,
+    );
+    let b = run_to_end(
+        quick(
+            "scenarios/prosthesis.ron",
+            &["optimizer.threads=2", "optimizer.generations=2"],
+        ),
+        &root,
+        "two",
+        false,
+    );
+    assert_eq!(history_without_rates(&a), history_without_rates(&b));
+}
+
+#[test]
+fn eval_reproduces_the_best_score_exactly() {
+    let root = tmp("eval");
+    let s = quick("scenarios/prosthesis.ron", &["optimizer.generations=2"]);
+    let dir = run_to_end(s, &root, "r", false);
+    let cp = read_checkpoint(&dir).unwrap();
+    let best = cp.best.unwrap();
+    let s = load_scenario(&dir.join("scenario.ron"), &[]).unwrap();
+    let par = ParFile::parse(
+        &std::fs::read_to_string(dir.join("best.par")).unwrap(),
+        "best.par",
+    )
+    .unwrap();
+    let x: Vec<f64> = s
+        .params
+        .params
+        .iter()
+        .map(|p| par.value(&p.name).unwrap())
+        .collect();
+    let score = Evaluator::new(s).evaluate(&x);
+    assert_eq!(score.total.to_bits(), best.score.total.to_bits());
+    assert_eq!(score, best.score);
+}
+
+#[test]
+fn corrupted_checkpoints_and_unwritable_folders_give_clear_errors() {
+    let root = tmp("corrupt");
+    let dir = run_to_end(
+        quick(
+            "scenarios/baseline.ron",
+            &["optimizer.generations=1", "optimizer.batch=1"],
+        ),
+        &root,
+        "r",
+        false,
+    );
+    let path = dir.join("checkpoint.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&path, &text[..text.len() / 2]).unwrap();
+    let e = read_checkpoint(&dir).unwrap_err();
+    assert!(matches!(e, RunError::Corrupt { .. }));
+    assert!(
+        e.to_string().contains("corrupted or truncated")
+            && e.to_string().contains("nothing was overwritten")
+    );
+    assert_eq!(
+        std::fs::read_to_string(&path).unwrap().len(),
+        text.len() / 2,
+        "left as it was"
+    );
+    let file = root.join("a_file");
+    std::fs::write(&file, "x").unwrap();
+    let s = quick("scenarios/baseline.ron", &[]);
+    let e = create_run_dir(&s, &file, "r").unwrap_err();
+    assert!(matches!(e, RunError::Io { .. }), "{e}");
+}
