@@ -109,3 +109,94 @@ pub fn run(model: Arc<Model>, duration: f64) -> BenchReport {
         stopped,
     }
 }
+
+/// Throughput of scenario evaluations.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvaluationBench {
+    /// Scenario name.
+    pub scenario: String,
+    /// Worker threads.
+    pub threads: usize,
+    /// Evaluations run.
+    pub evaluations: usize,
+    /// Wall time in s.
+    pub wall_s: f64,
+    /// Evaluations per second.
+    pub evals_per_s: f64,
+    /// Mean simulated time per evaluation (s; falls end early).
+    pub mean_simulated_s: f64,
+}
+
+/// Evaluates `count` candidates sampled around the scenario's initial mean on `threads` threads.
+pub fn evaluations(
+    ev: &crate::evaluate::Evaluator,
+    threads: usize,
+    count: usize,
+) -> EvaluationBench {
+    use rayon::prelude::*;
+    let s = ev.scenario();
+    let mut es = crate::optim::cmaes::CmaEs::new(
+        s.params.means(),
+        &s.params.stds(),
+        s.params.lower(),
+        s.params.upper(),
+        Some(count),
+        1,
+    );
+    let xs = es.ask();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
+    let start = Instant::now();
+    let scores: Vec<_> = pool.install(|| xs.par_iter().map(|x| ev.evaluate(x)).collect());
+    let wall = start.elapsed().as_secs_f64();
+    EvaluationBench {
+        scenario: s.spec.name.clone(),
+        threads,
+        evaluations: count,
+        wall_s: wall,
+        evals_per_s: count as f64 / wall,
+        mean_simulated_s: scores.iter().map(|s| s.simulated_time).sum::<f64>() / count as f64,
+    }
+}
+
+/// Time of one CMA-ES generation (ask + tell, including the lazy eigendecomposition when due).
+#[derive(Debug, Clone, Serialize)]
+pub struct CmaBench {
+    /// Dimension.
+    pub dim: usize,
+    /// Population λ.
+    pub lambda: usize,
+    /// Generations timed.
+    pub generations: usize,
+    /// Mean milliseconds per generation.
+    pub ms_per_generation: f64,
+}
+
+/// Times `generations` CMA-ES generations on the sphere function in `dim` dimensions.
+pub fn cma_update(dim: usize, generations: usize) -> CmaBench {
+    let mut es = crate::optim::cmaes::CmaEs::new(
+        vec![1.0; dim],
+        &vec![0.5; dim],
+        vec![-10.0; dim],
+        vec![10.0; dim],
+        None,
+        1,
+    );
+    let start = Instant::now();
+    for _ in 0..generations {
+        let xs = es.ask();
+        let scores: Vec<f64> = xs
+            .iter()
+            .map(|x| crate::optim::testfns::sphere(x))
+            .collect();
+        es.tell(&scores).expect("finite");
+    }
+    CmaBench {
+        dim,
+        lambda: es.strategy.lambda,
+        generations,
+        ms_per_generation: start.elapsed().as_secs_f64() * 1e3 / generations as f64,
+    }
+}

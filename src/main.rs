@@ -43,10 +43,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Simulate a model from its settled seated pose and write the trajectory as OpenSim .sto and
-    /// CSV (time in s, DoFs in rad/m, then speeds, COM, bodies, muscles, contacts, torques).
+    /// Simulate a model (or a scenario with its initial reflex controller) from the settled seated
+    /// pose and write the trajectory as OpenSim .sto and CSV (time in s, DoFs in rad/m, then
+    /// speeds, COM, bodies, muscles, contacts, torques).
     Simulate {
-        /// Model file.
+        /// Model file, or scenario file.
         model: PathBuf,
         /// Simulated time in s.
         #[arg(long, default_value_t = 2.0)]
@@ -79,6 +80,13 @@ enum Command {
         /// Results root folder.
         #[arg(long, default_value = "results")]
         results: PathBuf,
+        /// Start from a .par file's mean and std (std 0 locks a parameter); unmatched names are
+        /// listed. Same as optimizer.init_file.
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// With --init: start from the file's value column (its best individual), not its mean.
+        #[arg(long, requires = "init")]
+        init_values: bool,
         /// JSON-lines events on stdout instead of a progress bar.
         #[arg(long)]
         json: bool,
@@ -161,6 +169,15 @@ enum Command {
         /// rapier substeps per step (overrides the model file).
         #[arg(long)]
         substeps: Option<usize>,
+        /// Also measure scenario evaluations per second on 1 and 2 threads (this scenario).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Evaluations per thread-count measurement.
+        #[arg(long, default_value_t = 16)]
+        evaluations: usize,
+        /// Also time one CMA-ES generation at this many parameters.
+        #[arg(long)]
+        cma_dim: Option<usize>,
         /// Print one JSON object (us_per_step, realtime_factor, ...).
         #[arg(long)]
         json: bool,
@@ -333,11 +350,22 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run {
             scenario,
-            overrides,
+            mut overrides,
             name,
             results,
+            init,
+            init_values,
             json,
         } => {
+            if let Some(init) = init {
+                let abs = std::fs::canonicalize(&init)
+                    .with_context(|| format!("--init {}", init.display()))?;
+                overrides.push(format!(
+                    "optimizer.init_file={:?}",
+                    abs.display().to_string()
+                ));
+                overrides.push(format!("optimizer.init_use_values={init_values}"));
+            }
             let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
             for n in &s.unmatched_init {
                 eprintln!(
@@ -535,10 +563,33 @@ fn run(cli: Cli) -> Result<()> {
             if !(rate.is_finite() && rate > 0.0) {
                 bail!("--rate must be a positive number of frames per second");
             }
-            let m = Arc::new(load(&model)?);
-            let mut controller = excitation_controller(&m, &excitation)?;
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
+            let text = std::fs::read_to_string(&model)
+                .with_context(|| format!("cannot read {}", model.display()))?;
+            if text.contains("Scenario(") {
+                // A scenario: its reflex controller at the initial parameter means.
+                let s = load_scenario(&model, &[format!("objective.duration={duration:?}")])
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                let interval = ((1.0 / rate) / s.model.time_step).round().max(1.0) as u64;
+                let (x, name) = (s.params.means(), s.model.name.clone());
+                let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);
+                write_atomic(
+                    &out.join("trajectory.sto"),
+                    sto_string(&table, &name, false).as_bytes(),
+                )?;
+                write_atomic(&out.join("trajectory.csv"), csv_string(&table).as_bytes())?;
+                println!(
+                    "simulated {:.3} s of `{name}` with the scenario's initial controller (score {:.6}{}) into {}",
+                    score.simulated_time,
+                    score.total,
+                    score.reason.map_or(String::new(), |r| format!("; {r}")),
+                    out.display()
+                );
+                return Ok(());
+            }
+            let m = Arc::new(load(&model)?);
+            let mut controller = excitation_controller(&m, &excitation)?;
             let interval = ((1.0 / rate) / m.time_step).round().max(1.0) as u64;
             let mut sim = Simulation::new(m.clone());
             let rec = record(&mut sim, controller.as_mut(), duration, interval);
@@ -603,6 +654,9 @@ fn run(cli: Cli) -> Result<()> {
             duration,
             joints,
             substeps,
+            scenario,
+            evaluations,
+            cma_dim,
             json,
         } => {
             let mut m = load(&model)?;
@@ -636,6 +690,38 @@ fn run(cli: Cli) -> Result<()> {
                 );
                 if let Some(s) = r.stopped {
                     println!("stopped early: {s}");
+                }
+            }
+            if let Some(path) = scenario {
+                let s = load_scenario(&path, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+                let ev = Evaluator::new(s);
+                let one = sts_opt::bench::evaluations(&ev, 1, evaluations);
+                let two = sts_opt::bench::evaluations(&ev, 2, evaluations);
+                if json {
+                    println!(
+                        "{}",
+                        serde_json::json!({"evaluations_1_thread": one, "evaluations_2_threads": two, "speedup": two.evals_per_s / one.evals_per_s})
+                    );
+                } else {
+                    println!(
+                        "{}: {:.2} evaluations/s on 1 thread, {:.2} on 2 threads (speed-up {:.2}); mean simulated time {:.2} s per evaluation",
+                        one.scenario,
+                        one.evals_per_s,
+                        two.evals_per_s,
+                        two.evals_per_s / one.evals_per_s,
+                        one.mean_simulated_s
+                    );
+                }
+            }
+            if let Some(n) = cma_dim {
+                let c = sts_opt::bench::cma_update(n, 50);
+                if json {
+                    println!("{}", serde_json::to_string(&c)?);
+                } else {
+                    println!(
+                        "CMA-ES at n = {}, lambda = {}: {:.2} ms per generation (ask + tell)",
+                        c.dim, c.lambda, c.ms_per_generation
+                    );
                 }
             }
         }

@@ -79,7 +79,8 @@ pub struct RangeSpec {
     pub start_time: f64,
 }
 
-/// Foot kept on the ground: ∫|x − x(0)| dt / T for the body's vertical and horizontal position.
+/// A foot kept in place: ∫|y − y(0)| dt / T (vertical) and ∫‖(x, z) − (x, z)(0)‖ dt / T
+/// (horizontal, sliding) of the body's COM position.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FootSpec {
@@ -110,9 +111,9 @@ pub struct ObjectiveSpec {
     /// Range penalties.
     #[serde(default)]
     pub ranges: Vec<RangeSpec>,
-    /// Optional prosthetic-foot displacement term.
+    /// Foot displacement terms (the thesis's prosthetic-foot measure; also used against sliding).
     #[serde(default)]
-    pub foot_displacement: Option<FootSpec>,
+    pub foot_displacement: Vec<FootSpec>,
 }
 
 /// One term of a score.
@@ -156,7 +157,7 @@ pub struct Measures {
     spec: ObjectiveSpec,
     task_dof: usize,
     ranges: Vec<Range>,
-    foot: Option<(usize, f64, f64, f64, f64)>,
+    feet: Vec<Foot>,
     muscle_mass: Vec<f64>,
     body_mass: f64,
     task_sum: f64,
@@ -166,9 +167,19 @@ pub struct Measures {
     trunk: f64,
     time: f64,
     steps: f64,
-    foot_v: f64,
-    foot_h: f64,
     last_task_penalty: f64,
+}
+
+/// A resolved foot-displacement term and its accumulators.
+#[derive(Debug, Clone)]
+struct Foot {
+    body: usize,
+    name: String,
+    vertical_weight: f64,
+    horizontal_weight: f64,
+    start: Option<(f64, f64, f64)>,
+    vertical: f64,
+    horizontal: f64,
 }
 
 /// A problem resolving the objective against a model.
@@ -257,18 +268,23 @@ impl Measures {
                 samples: 0.0,
             });
         }
-        let foot = match &spec.foot_displacement {
-            Some(f) => Some((
-                model.body_index(&f.body).ok_or_else(|| {
-                    ObjectiveError(format!("foot_displacement: unknown body `{}`", f.body))
-                })?,
-                f.vertical_weight,
-                f.horizontal_weight,
-                f64::NAN,
-                f64::NAN,
-            )),
-            None => None,
-        };
+        let feet = spec
+            .foot_displacement
+            .iter()
+            .map(|f| {
+                Ok(Foot {
+                    body: model.body_index(&f.body).ok_or_else(|| {
+                        ObjectiveError(format!("foot_displacement: unknown body `{}`", f.body))
+                    })?,
+                    name: f.body.clone(),
+                    vertical_weight: f.vertical_weight,
+                    horizontal_weight: f.horizontal_weight,
+                    start: None,
+                    vertical: 0.0,
+                    horizontal: 0.0,
+                })
+            })
+            .collect::<Result<Vec<_>, ObjectiveError>>()?;
         let md = &model.muscle_dynamics;
         let muscle_mass = model
             .muscles
@@ -283,7 +299,7 @@ impl Measures {
             spec: spec.clone(),
             task_dof,
             ranges,
-            foot,
+            feet,
             muscle_mass,
             body_mass: model.total_mass(),
             task_sum: 0.0,
@@ -293,8 +309,6 @@ impl Measures {
             trunk: 0.0,
             time: 0.0,
             steps: 0.0,
-            foot_v: 0.0,
-            foot_h: 0.0,
             last_task_penalty: 0.0,
         })
     }
@@ -346,14 +360,11 @@ impl Measures {
             / n
             * dt;
         self.trunk += state.actuator_torques.iter().map(|t| t * t).sum::<f64>() * dt;
-        if let Some((body, _, _, y0, x0)) = &mut self.foot {
-            let p = state.body_poses[*body].translation.vector;
-            if y0.is_nan() {
-                *y0 = p.y;
-                *x0 = p.x;
-            }
-            self.foot_v += (p.y - *y0).abs() * dt;
-            self.foot_h += (p.x - *x0).abs() * dt;
+        for f in &mut self.feet {
+            let p = state.body_poses[f.body].translation.vector;
+            let (x0, y0, z0) = *f.start.get_or_insert((p.x, p.y, p.z));
+            f.vertical += (p.y - y0).abs() * dt;
+            f.horizontal += (p.x - x0).hypot(p.z - z0) * dt;
         }
     }
 
@@ -421,9 +432,17 @@ impl Measures {
             let value = if mean < r.spec.threshold { 0.0 } else { mean };
             push(&r.spec.name, value, r.spec.weight);
         }
-        if let Some((_, wv, wh, _, _)) = self.foot {
-            push("foot_vertical", self.foot_v / duration, wv);
-            push("foot_horizontal", self.foot_h / duration, wh);
+        for f in &self.feet {
+            push(
+                &format!("foot_vertical_{}", f.name),
+                f.vertical / duration,
+                f.vertical_weight,
+            );
+            push(
+                &format!("foot_horizontal_{}", f.name),
+                f.horizontal / duration,
+                f.horizontal_weight,
+            );
         }
         push(
             "fall",

@@ -146,14 +146,15 @@ impl ParameterSpace {
         self.params.iter().map(|p| p.max).collect()
     }
 
-    /// Applies a parameter file as the initial distribution (mean and std; std 0 locks). Values
-    /// are clamped into the bounds. Returns the file's names that match no parameter.
-    pub fn apply_init(&mut self, file: &ParFile) -> Vec<String> {
+    /// Applies a parameter file as the initial distribution: its mean (or, with `use_values`, its
+    /// value: the best individual) and std; std 0 locks. Means are clamped into the bounds.
+    /// Returns the file's names that match no parameter.
+    pub fn apply_init(&mut self, file: &ParFile, use_values: bool) -> Vec<String> {
         let mut unmatched = Vec::new();
         for e in &file.entries {
             match self.params.iter_mut().find(|p| p.name == e.name) {
                 Some(p) => {
-                    p.mean = e.mean.clamp(p.min, p.max);
+                    p.mean = if use_values { e.value } else { e.mean }.clamp(p.min, p.max);
                     p.std = e.std.max(0.0);
                 }
                 None => unmatched.push(e.name.clone()),

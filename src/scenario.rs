@@ -164,6 +164,9 @@ pub struct OptimizerSpec {
     /// `.par` file (relative to the scenario) whose mean and std initialise the parameters.
     #[serde(default)]
     pub init_file: Option<String>,
+    /// Start from the init file's `value` column (its best individual) instead of its `mean`.
+    #[serde(default)]
+    pub init_use_values: bool,
     /// Worker threads (0: all cores). Results do not depend on it.
     #[serde(default)]
     pub threads: usize,
@@ -396,7 +399,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
             .map_err(|e| fail(init, format!("init_file `{}`: {e}", p.display())))?;
         let par = crate::params::ParFile::parse(&text, &p.display().to_string())
             .map_err(|e| fail(init, e.to_string()))?;
-        unmatched_init = params.apply_init(&par);
+        unmatched_init = params.apply_init(&par, spec.optimizer.init_use_values);
     }
     let resolved = resolved_ron(&spec);
     Ok(Scenario {

@@ -88,7 +88,7 @@ fn par_files_round_trip_bit_exactly() {
         mean: 1.0,
         std: 0.0,
     });
-    let unmatched = space.apply_init(&init);
+    let unmatched = space.apply_init(&init, false);
     assert_eq!(unmatched, vec!["phase1.no_such.KL".to_string()]);
     assert!(matches!(
         ParFile::parse("a 1 2 3\nb x 1 1\n", "f.par"),
@@ -505,4 +505,15 @@ fn corrupted_checkpoints_and_unwritable_folders_give_clear_errors() {
     let s = quick("scenarios/baseline.ron", &[]);
     let e = create_run_dir(&s, &file, "r").unwrap_err();
     assert!(matches!(e, RunError::Io { .. }), "{e}");
+}
+
+#[test]
+fn a_failed_simulation_gets_the_finite_failure_score_and_a_reason() {
+    let s = quick("scenarios/baseline.ron", &[]);
+    let failure = s.spec.objective.failure_score;
+    let mut x = s.params.means();
+    x[3] = f64::NAN;
+    let score = Evaluator::new(s).evaluate(&x);
+    assert_eq!(score.total, failure);
+    assert!(score.reason.unwrap().contains("not finite"));
 }
