@@ -5,6 +5,7 @@
 //! [`contact`]) driven by a [`controller`]; [`output`] records and writes what the simulation
 //! produced; [`inspect`] and [`bench`] are read-only views for the command line.
 
+pub mod analysis;
 pub mod bench;
 pub mod contact;
 pub mod controller;
@@ -17,5 +18,7 @@ pub mod optim;
 pub mod output;
 pub mod params;
 pub mod reflex;
+pub mod report;
 pub mod scenario;
 pub mod sim;
+pub mod svg;

@@ -132,6 +132,19 @@ enum Command {
         #[arg(long, default_value_t = 100.0)]
         rate: f64,
     },
+    /// Write report.md, analysis.json and SVG plots (joint angles on normalised time, contact
+    /// forces, activations, muscle forces, knee moment–angle with its fit, optimisation history)
+    /// for a run folder's best.par or a .par file; every number is computed from the trajectory.
+    Report {
+        /// A run folder or a .par file.
+        input: PathBuf,
+        /// Scenario (default: scenario.ron beside the .par file or in the run folder).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Output folder (default: <run folder>/report, or report/ beside the .par file).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Run our CMA-ES on a standard test function from x0 ~ U[-4, 4]^n, sigma0 = 2, target 1e-8,
     /// once per seed (seeds 1..=K), so anyone can check the optimiser.
     CmaBench {
@@ -251,6 +264,61 @@ fn excitation_controller(model: &Model, spec: &str) -> Result<Box<dyn Controller
         values: table.rows,
         default_excitation: min,
     }))
+}
+
+/// The scenario and parameter values of a run folder (its best.par) or a .par file (scenario
+/// beside it unless given). Lists names that match nothing and parameters the file lacks.
+fn scenario_and_values(
+    input: &Path,
+    scenario: Option<PathBuf>,
+) -> Result<(sts_opt::scenario::Scenario, Vec<f64>, PathBuf)> {
+    let (par_path, default_scenario) = if input.is_dir() {
+        (input.join("best.par"), input.join("scenario.ron"))
+    } else {
+        (
+            input.to_path_buf(),
+            input
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join("scenario.ron"),
+        )
+    };
+    let scenario = scenario.unwrap_or(default_scenario);
+    let s = load_scenario(&scenario, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let text = std::fs::read_to_string(&par_path)
+        .with_context(|| format!("cannot read {}", par_path.display()))?;
+    let par = ParFile::parse(&text, &par_path.display().to_string())?;
+    let mut x = s.params.means();
+    let mut missing = Vec::new();
+    for (i, p) in s.params.params.iter().enumerate() {
+        match par.value(&p.name) {
+            Some(v) => x[i] = v,
+            None => missing.push(p.name.clone()),
+        }
+    }
+    let unknown: Vec<&str> = par
+        .entries
+        .iter()
+        .map(|e| e.name.as_str())
+        .filter(|n| s.params.index(n).is_none())
+        .collect();
+    if !unknown.is_empty() {
+        eprintln!(
+            "warning: {} names in {} match no parameter: {}",
+            unknown.len(),
+            par_path.display(),
+            unknown.join(", ")
+        );
+    }
+    if !missing.is_empty() {
+        eprintln!(
+            "warning: {} parameters not in {} use their scenario means: {}",
+            missing.len(),
+            par_path.display(),
+            missing.join(", ")
+        );
+    }
+    Ok((s, x, par_path))
 }
 
 fn optimise(
@@ -460,58 +528,53 @@ fn run(cli: Cli) -> Result<()> {
                 None => print!("{text}"),
             }
         }
+        Command::Report {
+            input,
+            scenario,
+            out,
+        } => {
+            let (s, x, _) = scenario_and_values(&input, scenario)?;
+            let out = out.unwrap_or_else(|| {
+                if input.is_dir() {
+                    input.join("report")
+                } else {
+                    input.parent().unwrap_or(Path::new(".")).join("report")
+                }
+            });
+            let history = if input.is_dir() && input.join("history.csv").exists() {
+                sts_opt::report::read_history(&input.join("history.csv"))
+                    .map_err(|e| anyhow::anyhow!(e))?
+            } else {
+                Vec::new()
+            };
+            let title = format!("sts-opt report: {} ({})", s.spec.name, input.display());
+            let model = s.model.clone();
+            let (score, table) = Evaluator::new(s).evaluate_recorded(&x, 10);
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            write_atomic(
+                &out.join("trajectory.sto"),
+                sto_string(&table, &model.name, false).as_bytes(),
+            )?;
+            write_atomic(&out.join("trajectory.csv"), csv_string(&table).as_bytes())?;
+            let a =
+                sts_opt::report::write_report(&out, &model, &table, Some(&score), &history, &title)
+                    .map_err(|e| anyhow::anyhow!(e))?;
+            println!(
+                "report in {} (score {:.6}; seat-off {}; end {})",
+                out.join("report.md").display(),
+                score.total,
+                a.seat_off.map_or("—".into(), |v| format!("{v:.3} s")),
+                a.end.map_or("—".into(), |v| format!("{v:.3} s"))
+            );
+        }
         Command::Eval {
             input,
             scenario,
             out,
             rate,
         } => {
-            let (par_path, default_scenario) = if input.is_dir() {
-                (input.join("best.par"), input.join("scenario.ron"))
-            } else {
-                (
-                    input.clone(),
-                    input
-                        .parent()
-                        .unwrap_or(Path::new("."))
-                        .join("scenario.ron"),
-                )
-            };
-            let scenario = scenario.unwrap_or(default_scenario);
-            let s = load_scenario(&scenario, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
-            let text = std::fs::read_to_string(&par_path)
-                .with_context(|| format!("cannot read {}", par_path.display()))?;
-            let par = ParFile::parse(&text, &par_path.display().to_string())?;
-            let mut x = s.params.means();
-            let mut missing = Vec::new();
-            for (i, p) in s.params.params.iter().enumerate() {
-                match par.value(&p.name) {
-                    Some(v) => x[i] = v,
-                    None => missing.push(p.name.clone()),
-                }
-            }
-            let unknown: Vec<&str> = par
-                .entries
-                .iter()
-                .map(|e| e.name.as_str())
-                .filter(|n| s.params.index(n).is_none())
-                .collect();
-            if !unknown.is_empty() {
-                eprintln!(
-                    "warning: {} names in {} match no parameter: {}",
-                    unknown.len(),
-                    par_path.display(),
-                    unknown.join(", ")
-                );
-            }
-            if !missing.is_empty() {
-                eprintln!(
-                    "warning: {} parameters not in {} use their scenario means: {}",
-                    missing.len(),
-                    par_path.display(),
-                    missing.join(", ")
-                );
-            }
+            let (s, x, _) = scenario_and_values(&input, scenario)?;
             let interval = ((1.0 / rate) / s.model.time_step).round().max(1.0) as u64;
             let name = s.model.name.clone();
             let ev = Evaluator::new(s);

@@ -1,0 +1,142 @@
+//! Analysis of a simulated rise (thesis §II-F, methods §7), from a trajectory table: events
+//! (seat-off, end of motion), phase ratio, degrees of asymmetry, knee quasi-stiffness, peaks,
+//! joint ranges and net joint moments. Every function reads data; none reaches into the optimiser.
+
+use crate::model::Model;
+use crate::model::kinematics::moment_arm;
+use crate::output::Table;
+
+/// A column of a table, or an error naming it.
+pub fn column(t: &Table, label: &str) -> Result<Vec<f64>, String> {
+    t.series(label)
+        .ok_or_else(|| format!("the trajectory has no column `{label}`"))
+}
+
+/// Seat-off: the first time the seat force falls to zero (≤ `threshold` N) after it carried load.
+pub fn seat_off(time: &[f64], seat_force: &[f64], threshold: f64) -> Option<f64> {
+    let loaded = seat_force.iter().position(|&f| f > threshold)?;
+    (loaded..time.len())
+        .find(|&i| seat_force[i] <= threshold)
+        .map(|i| time[i])
+}
+
+/// End of the motion: the first moment the pelvis height reaches `height` (0.93 m) and stays at
+/// or above it for `hold` s (0.25 s); the end time is that moment + `hold`.
+pub fn end_of_motion(time: &[f64], pelvis_height: &[f64], height: f64, hold: f64) -> Option<f64> {
+    let mut start: Option<usize> = None;
+    for i in 0..time.len() {
+        if pelvis_height[i] >= height {
+            let s = *start.get_or_insert(i);
+            if time[i] - time[s] >= hold - 1e-9 {
+                return Some(time[s] + hold);
+            }
+        } else {
+            start = None;
+        }
+    }
+    None
+}
+
+/// Phase ratio P1 = 1 − (t_end − t_seatoff)/(t_end − t_start).
+pub fn phase_ratio(t_start: f64, t_seat_off: f64, t_end: f64) -> f64 {
+    1.0 - (t_end - t_seat_off) / (t_end - t_start)
+}
+
+/// Degree of asymmetry DoA = (S − P)/(S + P)·100 (S sound/dominant side, P prosthetic side).
+pub fn degree_of_asymmetry(sound: f64, prosthetic: f64) -> f64 {
+    (sound - prosthetic) / (sound + prosthetic) * 100.0
+}
+
+/// Least-squares line y = a + b·x; returns (a, b).
+pub fn linear_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let sxx: f64 = x.iter().map(|a| (a - mx) * (a - mx)).sum();
+    let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    (my - slope * mx, slope)
+}
+
+/// Indices of the samples with `from ≤ t ≤ to`.
+pub fn window(time: &[f64], from: f64, to: f64) -> Vec<usize> {
+    (0..time.len())
+        .filter(|&i| time[i] >= from - 1e-12 && time[i] <= to + 1e-12)
+        .collect()
+}
+
+/// Maximum of `values` over the given indices (−∞ when empty).
+pub fn peak(values: &[f64], idx: &[usize]) -> f64 {
+    idx.iter()
+        .map(|&i| values[i])
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// Maximum absolute value over the given indices.
+pub fn peak_abs(values: &[f64], idx: &[usize]) -> f64 {
+    idx.iter().map(|&i| values[i].abs()).fold(0.0, f64::max)
+}
+
+/// Knee quasi-stiffness (Nm/deg): slope of the linear fit of knee moment (Nm) against knee angle
+/// (deg) over the given samples; also returns the intercept for plotting.
+pub fn quasi_stiffness(angle_rad: &[f64], moment: &[f64], idx: &[usize]) -> (f64, f64) {
+    let x: Vec<f64> = idx.iter().map(|&i| angle_rad[i].to_degrees()).collect();
+    let y: Vec<f64> = idx.iter().map(|&i| moment[i]).collect();
+    let (a, b) = linear_fit(&x, &y);
+    (b, a)
+}
+
+/// Net joint moment (Nm) about every DoF in every frame: muscle force × moment arm (from the
+/// model's geometry at the recorded pose) plus ligament, actuator and passive torques. Columns
+/// `<dof>.moment`; translations get the net muscle force along them (N).
+pub fn net_joint_moments(model: &Model, t: &Table) -> Result<Table, String> {
+    let dofs: Vec<usize> = (0..model.dofs.len()).collect();
+    let q_cols: Vec<usize> = model
+        .dofs
+        .iter()
+        .map(|d| t.column(&d.name).ok_or(format!("no column `{}`", d.name)))
+        .collect::<Result<_, _>>()?;
+    let f_cols: Vec<usize> = model
+        .muscles
+        .iter()
+        .map(|m| {
+            t.column(&format!("{}.force", m.name))
+                .ok_or(format!("no column `{}.force`", m.name))
+        })
+        .collect::<Result<_, _>>()?;
+    let extra: Vec<Vec<usize>> = model
+        .dofs
+        .iter()
+        .map(|d| {
+            ["limit_torque", "actuator_torque", "passive_torque"]
+                .iter()
+                .filter_map(|k| t.column(&format!("{}.{k}", d.name)))
+                .collect()
+        })
+        .collect();
+    let crossing: Vec<Vec<usize>> = (0..model.muscles.len())
+        .map(|m| model.muscle_dofs(m))
+        .collect();
+    let mut labels = vec!["time".to_string()];
+    labels.extend(model.dofs.iter().map(|d| format!("{}.moment", d.name)));
+    let mut rows = Vec::with_capacity(t.rows.len());
+    for row in &t.rows {
+        let q: Vec<f64> = q_cols.iter().map(|&c| row[c]).collect();
+        let mut m = vec![0.0; dofs.len()];
+        for (mi, ds) in crossing.iter().enumerate() {
+            let f = row[f_cols[mi]];
+            if f == 0.0 {
+                continue;
+            }
+            for &d in ds {
+                m[d] += f * moment_arm(model, mi, d, &q);
+            }
+        }
+        for (d, cols) in extra.iter().enumerate() {
+            m[d] += cols.iter().map(|&c| row[c]).sum::<f64>();
+        }
+        let mut out = vec![row[0]];
+        out.extend(m);
+        rows.push(out);
+    }
+    Ok(Table { labels, rows })
+}

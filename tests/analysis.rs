@@ -1,0 +1,162 @@
+//! Analysis functions on synthetic signals with known answers, and the report on a committed
+//! trajectory.
+
+mod common;
+
+use sts_opt::analysis::*;
+use sts_opt::output::{Table, read_table};
+use sts_opt::report::{PLOTS, analyse, normalised_time, write_report};
+
+fn times(n: usize, dt: f64) -> Vec<f64> {
+    (0..n).map(|i| i as f64 * dt).collect()
+}
+
+#[test]
+fn seat_off_is_where_the_seat_force_first_vanishes() {
+    let t = times(200, 0.01);
+    let f: Vec<f64> = t
+        .iter()
+        .map(|&t| if t < 0.47 { 700.0 - 1000.0 * t } else { 0.0 })
+        .collect();
+    assert_eq!(seat_off(&t, &f, 1e-6), Some(t[47]));
+    assert_eq!(seat_off(&t, &vec![0.0; 200], 1e-6), None, "never loaded");
+}
+
+#[test]
+fn end_of_motion_needs_the_height_held() {
+    let t = times(300, 0.01);
+    // Reaches 0.93 m at 0.9 s, dips at 1.0 s, reaches again at 1.1 s and stays.
+    let y: Vec<f64> = t
+        .iter()
+        .map(|&t| {
+            if (0.9..1.0).contains(&t) || t >= 1.1 {
+                0.94
+            } else {
+                0.8
+            }
+        })
+        .collect();
+    let end = end_of_motion(&t, &y, 0.93, 0.25).unwrap();
+    assert!((end - 1.35).abs() < 1e-9, "{end}");
+    assert!(end_of_motion(&t, &vec![0.92; 300], 0.93, 0.25).is_none());
+}
+
+#[test]
+fn phase_ratio_asymmetry_and_fits() {
+    assert!((phase_ratio(0.0, 0.47, 1.18) - (1.0 - 0.71 / 1.18)).abs() < 1e-12);
+    assert!((degree_of_asymmetry(600.0, 400.0) - 20.0).abs() < 1e-12);
+    assert!((degree_of_asymmetry(400.0, 600.0) + 20.0).abs() < 1e-12);
+    let x: Vec<f64> = (0..50).map(|i| i as f64).collect();
+    let y: Vec<f64> = x.iter().map(|v| 3.0 - 0.25 * v).collect();
+    let (a, b) = linear_fit(&x, &y);
+    assert!((a - 3.0).abs() < 1e-12 && (b + 0.25).abs() < 1e-12);
+    // Knee moment 1.1 Nm/deg times the angle in degrees, over a window.
+    let angle: Vec<f64> = (0..100)
+        .map(|i| (-60.0 + 0.6 * i as f64).to_radians())
+        .collect();
+    let moment: Vec<f64> = angle.iter().map(|a| 5.0 + 1.1 * a.to_degrees()).collect();
+    let (k, c) = quasi_stiffness(&angle, &moment, &(20..80).collect::<Vec<_>>());
+    assert!((k - 1.1).abs() < 1e-9 && (c - 5.0).abs() < 1e-9);
+}
+
+#[test]
+fn normalised_time_maps_phases_to_percent() {
+    let t = [0.0, 0.25, 0.5, 0.75, 1.0];
+    assert_eq!(
+        normalised_time(&t, 0.5, 1.0),
+        vec![0.0, 50.0, 100.0, 150.0, 200.0]
+    );
+}
+
+#[test]
+fn net_joint_moment_is_force_times_moment_arm_plus_torques() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let q = m.initial_coordinates();
+    let mut labels = sts_opt::output::trajectory_labels(&m);
+    labels.truncate(labels.len());
+    let mut row = vec![0.0; labels.len()];
+    for (d, dof) in m.dofs.iter().enumerate() {
+        row[labels.iter().position(|l| *l == dof.name).unwrap()] = q[d];
+    }
+    let vasti = m.muscle_index("vasti_r").unwrap();
+    row[labels.iter().position(|l| l == "vasti_r.force").unwrap()] = 1000.0;
+    row[labels
+        .iter()
+        .position(|l| l == "knee_angle_r.limit_torque")
+        .unwrap()] = -7.0;
+    let t = Table {
+        labels,
+        rows: vec![row],
+    };
+    let moments = net_joint_moments(&m, &t).unwrap();
+    let knee = m.dof_index("knee_angle_r").unwrap();
+    let expected = 1000.0 * sts_opt::model::kinematics::moment_arm(&m, vasti, knee, &q) - 7.0;
+    let got = moments.series("knee_angle_r.moment").unwrap()[0];
+    assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
+    assert!(got > 20.0, "vasti extend the knee");
+    assert_eq!(moments.series("hip_flexion_r.moment").unwrap()[0], 0.0);
+}
+
+#[test]
+fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let t = read_table(&common::path("tests/data/rise.csv")).unwrap();
+    let dir = std::env::temp_dir().join(format!("sts-opt-report-{}", std::process::id()));
+    let history: Vec<sts_opt::optim::run::HistoryRow> = (1..=3)
+        .map(|g| sts_opt::optim::run::HistoryRow {
+            round: 0,
+            member: 0,
+            generation: g,
+            evaluations: 20 * g,
+            best: 10.0 / g as f64,
+            generation_best: 10.0 / g as f64,
+            median: 20.0,
+            sigma: 0.3,
+            evals_per_s: 10.0,
+        })
+        .collect();
+    let a = write_report(&dir, &m, &t, None, &history, "test").unwrap();
+    for p in PLOTS {
+        let svg = std::fs::read_to_string(dir.join(p)).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("<path"), "{p}");
+    }
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(
+        md.contains(
+            "3 generations, 60 evaluations, 6 s of evaluation wall time (10.0 evaluations/s)"
+        ),
+        "{md}"
+    );
+    // Independent recomputation of a few numbers from the raw columns.
+    let time = t.series("time").unwrap();
+    let seat = t.series("seat_force_y").unwrap();
+    let first_loaded = seat.iter().position(|&f| f > 1e-6).unwrap();
+    let so = (first_loaded..seat.len())
+        .find(|&i| seat[i] <= 1e-6)
+        .map(|i| time[i])
+        .unwrap();
+    assert_eq!(a.seat_off, Some(so));
+    assert!(md.contains(&format!("| seat-off | {so:.3} s |")), "{md}");
+    let (r, l) = (
+        t.series("foot_r_force_y").unwrap(),
+        t.series("foot_l_force_y").unwrap(),
+    );
+    let idx: Vec<usize> = (0..time.len()).filter(|&i| time[i] >= so).collect();
+    let (pr, pl) = (peak(&r, &idx), peak(&l, &idx));
+    if a.end.is_none() {
+        assert!((a.grf_doa - degree_of_asymmetry(pr, pl)).abs() < 1e-9);
+    }
+    assert!(md.contains(&format!(
+        "| DoA vertical GRF (right = S) | {:.1} % |",
+        a.grf_doa
+    )));
+    let (a2, _) = analyse(&m, &t).unwrap();
+    assert_eq!(
+        a2.peak_muscle_forces["vasti_r"],
+        t.series("vasti_r.force")
+            .unwrap()
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
+    );
+}
