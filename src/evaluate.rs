@@ -2,7 +2,7 @@
 //! the rise from the settled seated state, and score it. Deterministic: the same vector always
 //! gives the bitwise same score.
 
-use crate::objective::{Measures, Score};
+use crate::objective::{End, Measures, Score};
 use crate::output::{Table, record_row, trajectory_labels};
 use crate::scenario::Scenario;
 use crate::sim::Simulation;
@@ -84,29 +84,34 @@ impl Evaluator {
         }
         let dt = model.time_step;
         let steps = (s.spec.objective.duration / dt).round() as u64;
-        let mut reason = None;
+        let mut end = End::Complete;
         for k in 1..=steps {
             if let Err(e) = sim.step(&mut controller) {
                 return failure(e.to_string(), sim.state().time);
             }
             measures.update(&model, sim.state(), dt);
-            let fallen = measures.fallen(sim.state(), self.initial_com_height);
+            let t = sim.state().time;
+            if measures.fallen(sim.state(), self.initial_com_height) {
+                end = End::Fell(format!(
+                    "fell at t = {t:.3} s (COM below {} of its initial height)",
+                    s.spec.objective.fall_fraction
+                ));
+            } else if measures.hopeless(sim.state()) {
+                end = End::GaveUp(format!(
+                    "given up at t = {t:.3} s (pelvis still below the give-up height)"
+                ));
+            }
             if let Some((table, interval)) = recording.as_mut()
-                && (k % *interval == 0 || k == steps || fallen)
+                && (k % *interval == 0 || k == steps || end != End::Complete)
             {
                 record_row(sim.state(), &mut row);
                 table.rows.push(row.clone());
             }
-            if fallen {
-                reason = Some(format!(
-                    "fell at t = {:.3} s (COM below {} of its initial height)",
-                    sim.state().time,
-                    s.spec.objective.fall_fraction
-                ));
+            if end != End::Complete {
                 break;
             }
         }
-        let score = measures.finish(reason);
+        let score = measures.finish(end);
         if !score.total.is_finite() {
             return failure(
                 format!("non-finite score ({})", score.total),

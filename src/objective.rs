@@ -92,6 +92,27 @@ pub struct FootSpec {
     pub horizontal_weight: f64,
 }
 
+/// Early termination of hopeless candidates.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GiveUpSpec {
+    /// Time of the check (s).
+    pub time: f64,
+    /// Minimum task-DoF value (pelvis height, m) at that time.
+    pub min: f64,
+}
+
+/// How a simulated rise ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum End {
+    /// It ran the whole duration.
+    Complete,
+    /// The centre of mass fell; the reason says when.
+    Fell(String),
+    /// It was given up as hopeless; the reason says when.
+    GaveUp(String),
+}
+
 /// The whole objective as written in a scenario.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -111,6 +132,10 @@ pub struct ObjectiveSpec {
     /// Range penalties.
     #[serde(default)]
     pub ranges: Vec<RangeSpec>,
+    /// Give up on a candidate whose pelvis is still below a height at a time (saves the rest of
+    /// its simulation); the rest of the task window then counts at its current task penalty.
+    #[serde(default)]
+    pub give_up: Option<GiveUpSpec>,
     /// Foot displacement terms (the thesis's prosthetic-foot measure; also used against sliding).
     #[serde(default)]
     pub foot_displacement: Vec<FootSpec>,
@@ -168,6 +193,7 @@ pub struct Measures {
     time: f64,
     steps: f64,
     last_task_penalty: f64,
+    current_task_penalty: f64,
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -310,6 +336,7 @@ impl Measures {
             time: 0.0,
             steps: 0.0,
             last_task_penalty: 0.0,
+            current_task_penalty: 0.0,
         })
     }
 
@@ -318,10 +345,11 @@ impl Measures {
         let t = state.time;
         self.time = t;
         self.steps += 1.0;
+        let e = (self.spec.task.min - state.q[self.task_dof]).max(0.0);
+        self.current_task_penalty =
+            range_penalty(e, self.spec.task.absolute, self.spec.task.squared);
         if t >= self.spec.task.start_time {
-            let e = (self.spec.task.min - state.q[self.task_dof]).max(0.0);
-            self.last_task_penalty =
-                range_penalty(e, self.spec.task.absolute, self.spec.task.squared);
+            self.last_task_penalty = self.current_task_penalty;
             self.task_sum += self.last_task_penalty;
             self.task_samples += 1.0;
         }
@@ -368,14 +396,24 @@ impl Measures {
         }
     }
 
+    /// Whether the candidate should be given up: at or after the give-up time with the task DoF
+    /// still below the give-up minimum.
+    pub fn hopeless(&self, state: &SimState) -> bool {
+        self.spec
+            .give_up
+            .as_ref()
+            .is_some_and(|g| state.time >= g.time && state.q[self.task_dof] < g.min)
+    }
+
     /// Whether the COM has fallen below the fall fraction of `initial_com_height`.
     pub fn fallen(&self, state: &SimState, initial_com_height: f64) -> bool {
         state.com.y < self.spec.fall_fraction * initial_com_height
     }
 
-    /// The score. `reason` is set when the run ended early by a fall; the task penalty of the
-    /// last step then counts for the lost time as well.
-    pub fn finish(self, reason: Option<String>) -> Score {
+    /// The score. After a fall the lost part of the task window counts at the full task penalty
+    /// (pelvis on the ground) and the fall term adds the fraction of time lost; after giving up,
+    /// the lost part counts at the task penalty of the last state.
+    pub fn finish(self, end: End) -> Score {
         let s = &self.spec;
         let duration = s.duration;
         let lost = (duration - self.time).max(0.0);
@@ -394,13 +432,13 @@ impl Measures {
         };
         let window = (duration - s.task.start_time).max(dt);
         let lost_in_window = lost.min(window);
-        let task_value = if reason.is_some() {
-            let penalty_at_fall = self.last_task_penalty.max(range_penalty(
-                s.task.min,
-                s.task.absolute,
-                s.task.squared,
-            ));
-            (self.task_sum * dt + penalty_at_fall * lost_in_window) / window
+        let fallen_penalty = range_penalty(s.task.min, s.task.absolute, s.task.squared);
+        let task_value = if end != End::Complete {
+            let penalty_after = match end {
+                End::Fell(_) => self.last_task_penalty.max(fallen_penalty),
+                _ => self.current_task_penalty,
+            };
+            (self.task_sum * dt + penalty_after * lost_in_window) / window
         } else if self.task_samples > 0.0 {
             self.task_sum / self.task_samples
         } else {
@@ -446,7 +484,7 @@ impl Measures {
         }
         push(
             "fall",
-            if reason.is_some() {
+            if matches!(end, End::Fell(_)) {
                 lost / duration
             } else {
                 0.0
@@ -454,6 +492,10 @@ impl Measures {
             s.fall_weight,
         );
         let total = terms.iter().map(|t| t.weighted).sum();
+        let reason = match end {
+            End::Complete => None,
+            End::Fell(r) | End::GaveUp(r) => Some(r),
+        };
         Score {
             total,
             terms,

@@ -148,20 +148,46 @@ impl ParameterSpace {
 
     /// Applies a parameter file as the initial distribution: its mean (or, with `use_values`, its
     /// value: the best individual) and std; std 0 locks. Means are clamped into the bounds.
-    /// Returns the file's names that match no parameter.
+    /// A parameter the file does not name exactly takes the entry of its side-less name
+    /// (`phase1.vasti_r.KL` ← `phase1.vasti.KL`), so a symmetric result initialises both sides of
+    /// an asymmetric scenario. Returns the file's names that match no parameter.
     pub fn apply_init(&mut self, file: &ParFile, use_values: bool) -> Vec<String> {
-        let mut unmatched = Vec::new();
-        for e in &file.entries {
-            match self.params.iter_mut().find(|p| p.name == e.name) {
-                Some(p) => {
-                    p.mean = if use_values { e.value } else { e.mean }.clamp(p.min, p.max);
-                    p.std = e.std.max(0.0);
-                }
-                None => unmatched.push(e.name.clone()),
+        let mut used = vec![false; file.entries.len()];
+        for p in &mut self.params {
+            let exact = file.entries.iter().position(|e| e.name == p.name);
+            let found = exact.or_else(|| {
+                let stem = sideless(&p.name);
+                file.entries.iter().position(|e| e.name == stem)
+            });
+            if let Some(k) = found {
+                let e = &file.entries[k];
+                used[k] = true;
+                p.mean = if use_values { e.value } else { e.mean }.clamp(p.min, p.max);
+                p.std = e.std.max(0.0);
             }
         }
-        unmatched
+        file.entries
+            .iter()
+            .zip(used)
+            .filter(|(_, u)| !u)
+            .map(|(e, _)| e.name.clone())
+            .collect()
     }
+}
+
+/// A parameter name with the side suffixes removed from its muscle part:
+/// `phase1.vasti_r-hamstrings_r.KL` → `phase1.vasti-hamstrings.KL`.
+pub fn sideless(name: &str) -> String {
+    let strip = |n: &str| {
+        n.strip_suffix("_r")
+            .or_else(|| n.strip_suffix("_l"))
+            .unwrap_or(n)
+            .to_string()
+    };
+    name.split('.')
+        .map(|part| part.split('-').map(strip).collect::<Vec<_>>().join("-"))
+        .collect::<Vec<_>>()
+        .join(".")
 }
 
 /// One line of a `.par` file.

@@ -325,7 +325,7 @@ fn objective_terms_on_synthetic_trajectories() {
         s.com.y = 1.0;
         measures.update(&m, &s, 1e-3);
     }
-    let score = measures.finish(None);
+    let score = measures.finish(sts_opt::objective::End::Complete);
     // Task: absolute penalty 1 per m below 0.88 m, from 1.5 s on.
     assert!(
         (term(&score, "task") - 0.10).abs() < 1e-9,
@@ -348,13 +348,23 @@ fn objective_terms_on_synthetic_trajectories() {
         s.time = k as f64 * 1e-3;
         measures.update(&m, &s, 1e-3);
     }
-    let fell = measures.finish(Some("fell".into()));
+    let fell = measures
+        .clone()
+        .finish(sts_opt::objective::End::Fell("fell".into()));
     assert!((term(&fell, "fall") - 0.5).abs() < 1e-12);
     assert!(
         (term(&fell, "task") - 0.88).abs() < 1e-9,
         "{}",
         term(&fell, "task")
     );
+    // Given up at 1 s with the pelvis at 0.5 m: the window counts at 0.38 m below, no fall term.
+    let gave_up = measures.finish(sts_opt::objective::End::GaveUp("hopeless".into()));
+    assert!(
+        (term(&gave_up, "task") - 0.38).abs() < 1e-9,
+        "{}",
+        term(&gave_up, "task")
+    );
+    assert_eq!(term(&gave_up, "fall"), 0.0);
 }
 
 #[test]
@@ -516,4 +526,29 @@ fn a_failed_simulation_gets_the_finite_failure_score_and_a_reason() {
     let score = Evaluator::new(s).evaluate(&x);
     assert_eq!(score.total, failure);
     assert!(score.reason.unwrap().contains("not finite"));
+}
+
+#[test]
+fn a_symmetric_result_initialises_both_sides_of_the_prosthesis_scenario() {
+    assert_eq!(
+        sts_opt::params::sideless("phase1.vasti_r-hamstrings_r.KL"),
+        "phase1.vasti-hamstrings.KL"
+    );
+    let b = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
+    let values: Vec<f64> = b
+        .params
+        .params
+        .iter()
+        .map(|p| p.mean + 0.5 * p.std)
+        .collect();
+    let par = ParFile::new(&b.params, &values, &b.params.means(), &b.params.stds());
+    let mut space = load_scenario(&common::path("scenarios/prosthesis.ron"), &[])
+        .unwrap()
+        .params;
+    let unmatched = space.apply_init(&par, true);
+    assert!(unmatched.is_empty(), "{unmatched:?}");
+    let v = |s: &ParameterSpace, n: &str| s.params[s.index(n).unwrap()].mean;
+    let expected = values[b.params.index("phase1.hamstrings.KL").unwrap()];
+    assert_eq!(v(&space, "phase1.hamstrings_r.KL"), expected);
+    assert_eq!(v(&space, "phase1.hamstrings_l.KL"), expected);
 }
