@@ -15,6 +15,7 @@ pub mod model;
 pub mod muscle;
 pub mod objective;
 pub mod optim;
+pub mod osim;
 pub mod output;
 pub mod params;
 pub mod reflex;

@@ -145,6 +145,23 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Write the model as an OpenSim 4 .osim file (bodies, CustomJoints with our DoF names, axes,
+    /// order and ranges, Millard2012EquilibriumMuscles, contact spheres and ground half-space,
+    /// actuators, dampers and prosthetic spring–dampers). With --par, prosthetic stiffness and
+    /// damping come from the file (names prosthesis.<joint>.stiffness/damping, per degree).
+    ExportOsim {
+        /// Model file.
+        model: PathBuf,
+        /// Output .osim file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Parameter file with optimised prosthesis values.
+        #[arg(long)]
+        par: Option<PathBuf>,
+        /// Scenario that names the prosthetic joints (default: scenario.ron beside --par).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+    },
     /// Run our CMA-ES on a standard test function from x0 ~ U[-4, 4]^n, sigma0 = 2, target 1e-8,
     /// once per seed (seeds 1..=K), so anyone can check the optimiser.
     CmaBench {
@@ -319,6 +336,29 @@ fn scenario_and_values(
         );
     }
     Ok((s, x, par_path))
+}
+
+/// Writes `motion.mot` (coordinates), `external_loads.mot` and `external_loads.xml` (contact
+/// forces per foot and seat at their centres of pressure) for OpenSim.
+fn write_opensim_motion(out: &Path, model: &Model, table: &sts_opt::output::Table) -> Result<()> {
+    write_atomic(
+        &out.join("motion.mot"),
+        sto_string(&sts_opt::osim::motion(model, table), "motion", false).as_bytes(),
+    )?;
+    write_atomic(
+        &out.join("external_loads.mot"),
+        sto_string(
+            &sts_opt::osim::external_loads(model, table),
+            "external_loads",
+            false,
+        )
+        .as_bytes(),
+    )?;
+    write_atomic(
+        &out.join("external_loads.xml"),
+        sts_opt::osim::external_loads_xml(model, "external_loads.mot").as_bytes(),
+    )?;
+    Ok(())
 }
 
 fn optimise(
@@ -528,6 +568,53 @@ fn run(cli: Cli) -> Result<()> {
                 None => print!("{text}"),
             }
         }
+        Command::ExportOsim {
+            model,
+            out,
+            par,
+            scenario,
+        } => {
+            let mut m = load(&model)?;
+            if let Some(par_path) = par {
+                let scenario = scenario.unwrap_or_else(|| {
+                    par_path
+                        .parent()
+                        .unwrap_or(Path::new("."))
+                        .join("scenario.ron")
+                });
+                let s = load_scenario(&scenario, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+                let text = std::fs::read_to_string(&par_path)
+                    .with_context(|| format!("cannot read {}", par_path.display()))?;
+                let file = ParFile::parse(&text, &par_path.display().to_string())?;
+                for spec in &s.spec.prosthesis {
+                    let dof = m
+                        .dof_index(&spec.dof)
+                        .with_context(|| format!("model has no DoF `{}`", spec.dof))?;
+                    let pj = m
+                        .passive_joints
+                        .iter_mut()
+                        .find(|p| p.dof == dof)
+                        .with_context(|| format!("model has no passive joint on `{}`", spec.dof))?;
+                    let get = |k: &str| {
+                        file.value(&format!("prosthesis.{}.{k}", spec.name))
+                            .with_context(|| {
+                                format!("{} lacks prosthesis.{}.{k}", par_path.display(), spec.name)
+                            })
+                    };
+                    pj.stiffness = get("stiffness")? * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+                    pj.damping = get("damping")? * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+                }
+            }
+            write_atomic(&out, sts_opt::osim::model_to_osim(&m).as_bytes())
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            println!(
+                "wrote {} ({} bodies, {} coordinates, {} muscles)",
+                out.display(),
+                m.bodies.len(),
+                m.dofs.len(),
+                m.muscles.len()
+            );
+        }
         Command::Report {
             input,
             scenario,
@@ -590,6 +677,7 @@ fn run(cli: Cli) -> Result<()> {
                 &out.join("score.json"),
                 serde_json::to_string_pretty(&score)?.as_bytes(),
             )?;
+            write_opensim_motion(&out, ev.scenario().model.as_ref(), &table)?;
             println!(
                 "score {:?} ({:.3} s simulated{})",
                 score.total,
@@ -662,6 +750,7 @@ fn run(cli: Cli) -> Result<()> {
                 .with_context(|| format!("cannot write {}", sto.display()))?;
             write_atomic(&csv, csv_string(&rec.table).as_bytes())
                 .with_context(|| format!("cannot write {}", csv.display()))?;
+            write_opensim_motion(&out, &m, &rec.table)?;
             let last = rec.table.rows.last().map_or(0.0, |r| r[0]);
             println!(
                 "simulated {last:.3} s of `{}`: {} frames in {} and {}",

@@ -1,0 +1,132 @@
+//! Cross-checks run by OpenSim itself (PyPI `opensim` 4.6, installed by .ci/run): the exported
+//! model loads without warnings, has our total mass, and gives our muscle–tendon lengths and
+//! moment arms within 1e-6 m at seated, mid-rise, standing and random poses; our `.sto` reads
+//! back through OpenSim's TimeSeriesTable. Without the package these tests fail and say why.
+
+mod common;
+
+use std::process::Command;
+use sts_opt::inspect::inspect;
+use sts_opt::model::Model;
+
+fn poses(m: &Model) -> Vec<Vec<f64>> {
+    let q0 = m.initial_coordinates();
+    let set = |pairs: &[(&str, f64)]| {
+        let mut q = q0.clone();
+        for (n, v) in pairs {
+            q[m.dof_index(n).unwrap()] = *v;
+        }
+        q
+    };
+    let mut out = vec![
+        q0.clone(),
+        set(&[
+            ("pelvis_tilt", 0.1),
+            ("hip_flexion_r", 0.6),
+            ("hip_flexion_l", 0.6),
+            ("knee_angle_r", -0.9),
+            ("knee_angle_l", -0.9),
+            ("ankle_angle_r", 0.2),
+            ("ankle_angle_l", 0.2),
+            ("lumbar_extension", -0.5),
+        ]),
+        set(&[
+            ("pelvis_tilt", 0.0),
+            ("pelvis_ty", 0.95),
+            ("hip_flexion_r", 0.05),
+            ("hip_flexion_l", 0.05),
+            ("knee_angle_r", -0.05),
+            ("knee_angle_l", -0.05),
+            ("ankle_angle_r", 0.0),
+            ("ankle_angle_l", 0.0),
+            ("lumbar_extension", -0.05),
+        ]),
+    ];
+    // Random poses within the DoF ranges (a fixed linear congruential sequence).
+    let mut state: u64 = 12345;
+    for _ in 0..5 {
+        let mut q = q0.clone();
+        for (d, dof) in m.dofs.iter().enumerate() {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+            let (lo, hi) = dof.range.unwrap_or((-0.3, 0.3));
+            q[d] += if dof.range.is_some() {
+                lo + u * (hi - lo) - q0[d]
+            } else {
+                (u - 0.5) * 0.6
+            };
+        }
+        out.push(q);
+    }
+    out
+}
+
+fn crosscheck(model_file: &str) -> String {
+    let m = common::model(model_file);
+    let dir = std::env::temp_dir().join(format!("sts-opt-osim-{}-{}", std::process::id(), m.name));
+    std::fs::create_dir_all(&dir).unwrap();
+    let osim = dir.join("model.osim");
+    std::fs::write(&osim, sts_opt::osim::model_to_osim(&m)).unwrap();
+    let poses: Vec<serde_json::Value> = poses(&m)
+        .iter()
+        .map(|q| {
+            let r = inspect(&m, q);
+            serde_json::json!({
+                "q": m.dofs.iter().zip(q).map(|(d, v)| (d.name.clone(), serde_json::json!(v))).collect::<serde_json::Map<String, serde_json::Value>>(),
+                "muscles": r.muscles.iter().map(|mi| (mi.name.clone(), serde_json::json!({"mtu_length": mi.mtu_length, "moment_arms": mi.moment_arms}))).collect::<serde_json::Map<String, serde_json::Value>>(),
+            })
+        })
+        .collect();
+    // A short simulated trajectory written by our .sto writer, for the TimeSeriesTable check.
+    let mut sim = sts_opt::sim::Simulation::new(m.clone());
+    let mut c = sts_opt::controller::ConstantExcitation::uniform(&m, 0.05);
+    let table = sts_opt::output::record(&mut sim, &mut c, 0.05, 5).table;
+    let sto = dir.join("trajectory.sto");
+    std::fs::write(&sto, sts_opt::output::sto_string(&table, &m.name, false)).unwrap();
+    let expected = serde_json::json!({
+        "tolerance_m": 1e-6,
+        "total_mass": m.total_mass(),
+        "poses": poses,
+        "sto": {"path": sto, "labels": table.labels[1..], "times": table.series("time").unwrap(), "check_column": "vasti_r.force", "check_values": table.series("vasti_r.force").unwrap()},
+    });
+    let exp = dir.join("expected.json");
+    std::fs::write(&exp, serde_json::to_string(&expected).unwrap()).unwrap();
+    let out = Command::new("python3")
+        .arg(common::path("tests/opensim/crosscheck.py"))
+        .arg(&osim)
+        .arg(&exp)
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_ne!(
+        out.status.code(),
+        Some(2),
+        "OpenSim is not installed: {stderr}"
+    );
+    assert!(
+        out.status.success(),
+        "OpenSim disagrees with sts-opt:\n{stdout}\n{stderr}"
+    );
+    for line in stdout.lines().chain(stderr.lines()) {
+        assert!(
+            !line.contains("[warning]") && !line.contains("[error]"),
+            "OpenSim complained: {line}"
+        );
+    }
+    stdout
+}
+
+#[test]
+fn opensim_agrees_on_mass_lengths_and_moment_arms_of_the_baseline() {
+    let report = crosscheck("scenarios/models/baseline.ron");
+    eprintln!("baseline: {report}");
+}
+
+#[test]
+fn opensim_agrees_on_mass_lengths_and_moment_arms_of_the_prosthesis_model() {
+    let report = crosscheck("scenarios/models/prosthesis.ron");
+    eprintln!("prosthesis: {report}");
+}
