@@ -194,7 +194,7 @@ fn response(
     let mut e = vec![0.0; m.muscles.len()];
     let mut t = vec![0.0; m.actuators.len()];
     let mut out = Vec::new();
-    for k in 0..200 {
+    for k in 0..(0.2 / m.time_step).round() as usize {
         state.time = k as f64 * m.time_step;
         if state.time >= t_step - 1e-12 {
             set(&mut state);
@@ -203,6 +203,14 @@ fn response(
         out.push((state.time, e[0]));
     }
     out
+}
+
+/// The output at time `t` (s).
+fn at(r: &[(f64, f64)], t: f64) -> f64 {
+    r.iter()
+        .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+        .unwrap()
+        .1
 }
 
 fn first_change(r: &[(f64, f64)]) -> f64 {
@@ -241,9 +249,9 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
         first_change(&r)
     );
     assert!(
-        (r[150].1 + 0.3).abs() < 1e-12,
+        (at(&r, 0.15) + 0.3).abs() < 1e-12,
         "u = KP·(P0 − q) = −0.3, got {}",
-        r[150].1
+        at(&r, 0.15)
     );
     let force = ControllerLayout {
         vestibular: vec![],
@@ -265,9 +273,9 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
         first_change(&r)
     );
     assert!(
-        (r[100].1 - 1.0).abs() < 1e-12,
+        (at(&r, 0.1) - 1.0).abs() < 1e-12,
         "u = KF·F = 2·0.5, got {}",
-        r[100].1
+        at(&r, 0.1)
     );
 }
 
@@ -285,8 +293,8 @@ fn the_phase_switches_at_the_transition_time() {
         trunk: vec![],
     };
     let r = response(&layout, &[0.1, 0.2, 0.7], 1.0, |_| ());
-    assert_eq!(r[99].1, 0.2);
-    assert_eq!(r[100].1, 0.7, "phase 2 from t = transition");
+    assert_eq!(at(&r, 0.0995), 0.2);
+    assert_eq!(at(&r, 0.1), 0.7, "phase 2 from t = transition");
 }
 
 fn objective() -> ObjectiveSpec {
