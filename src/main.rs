@@ -162,6 +162,26 @@ enum Command {
         #[arg(long)]
         scenario: Option<PathBuf>,
     },
+    /// Sweep prosthesis (or any) parameters: each NAME=START:STOP:STEP value is locked and
+    /// everything else re-optimised from the same initial guess; points run in parallel; writes
+    /// sweep.csv and sweep.svg (cost, GRF asymmetry and knee-moment asymmetry against the value)
+    /// into results/sweeps/<name>/.
+    Sweep {
+        /// Scenario file.
+        scenario: PathBuf,
+        /// NAME=START:STOP:STEP for swept parameters (several make a grid), and key=value
+        /// scenario overrides.
+        args: Vec<String>,
+        /// Sweep folder name (default: the UTC start time).
+        #[arg(long)]
+        name: Option<String>,
+        /// Results root folder.
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// Initial guess for every point: a .par file (its value column, the best individual).
+        #[arg(long)]
+        init: Option<PathBuf>,
+    },
     /// Run our CMA-ES on a standard test function from x0 ~ U[-4, 4]^n, sigma0 = 2, target 1e-8,
     /// once per seed (seeds 1..=K), so anyone can check the optimiser.
     CmaBench {
@@ -358,6 +378,172 @@ fn write_opensim_motion(out: &Path, model: &Model, table: &sts_opt::output::Tabl
         &out.join("external_loads.xml"),
         sts_opt::osim::external_loads_xml(model, "external_loads.mot").as_bytes(),
     )?;
+    Ok(())
+}
+
+fn sweep(
+    scenario: &Path,
+    args: &[String],
+    name: Option<String>,
+    results: &Path,
+    init: Option<PathBuf>,
+) -> Result<()> {
+    use rayon::prelude::*;
+    let mut overrides: Vec<String> = Vec::new();
+    let mut axis_args = Vec::new();
+    for a in args {
+        if a.split_once('=')
+            .is_some_and(|(_, v)| v.matches(':').count() == 2 && !v.contains('"'))
+        {
+            axis_args.push(a.clone());
+        } else {
+            overrides.push(a.clone());
+        }
+    }
+    if axis_args.is_empty() {
+        bail!("sweep needs at least one NAME=START:STOP:STEP");
+    }
+    if let Some(init) = init {
+        let abs =
+            std::fs::canonicalize(&init).with_context(|| format!("--init {}", init.display()))?;
+        overrides.push(format!(
+            "optimizer.init_file={:?}",
+            abs.display().to_string()
+        ));
+        overrides.push("optimizer.init_use_values=true".into());
+    }
+    overrides.push("optimizer.threads=1".into());
+    let base = load_scenario(scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let axes = axis_args
+        .iter()
+        .map(|a| sts_opt::sweep::parse_axis(a))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let mut indices = Vec::new();
+    for a in &axes {
+        let i = base.params.index(&a.name).with_context(|| {
+            let close: Vec<&str> = base
+                .params
+                .params
+                .iter()
+                .map(|p| p.name.as_str())
+                .filter(|n| {
+                    n.starts_with("prosthesis.")
+                        || n.contains(a.name.split('.').next().unwrap_or(""))
+                })
+                .take(8)
+                .collect();
+            format!("unknown parameter `{}` (e.g. {})", a.name, close.join(", "))
+        })?;
+        let p = &base.params.params[i];
+        if let Some(v) = a.values.iter().find(|v| **v < p.min || **v > p.max) {
+            bail!(
+                "{} = {v} lies outside its bounds [{}, {}]",
+                a.name,
+                p.min,
+                p.max
+            );
+        }
+        indices.push(i);
+    }
+    let points = sts_opt::sweep::grid(&axes);
+    let name = name.unwrap_or_else(|| {
+        utc_now()
+            .replace([':', '-'], "")
+            .replace('T', "-")
+            .trim_end_matches('Z')
+            .to_string()
+    });
+    let root = results.join("sweeps").join(&name);
+    println!(
+        "sweep `{name}`: {} points of {} -> {}",
+        points.len(),
+        axes.iter()
+            .map(|a| a.name.as_str())
+            .collect::<Vec<_>>()
+            .join(" × "),
+        root.display()
+    );
+    let interrupt = Arc::new(AtomicBool::new(false));
+    let rows: Vec<Result<(Vec<f64>, f64, f64, f64)>> = points
+        .par_iter()
+        .enumerate()
+        .map(|(k, point)| {
+            let mut s = base.clone();
+            for (&i, &v) in indices.iter().zip(point) {
+                s.params.params[i].mean = v;
+                s.params.params[i].std = 0.0;
+            }
+            let dir = create_run_dir(&s, &root, &format!("point-{k}"))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut cp = initial_checkpoint(&s);
+            let model = s.model.clone();
+            let ev = Evaluator::new(s);
+            drive(&mut cp, &ev, &dir, Reporter::Quiet, &interrupt)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let best = cp.best.context("no generation ran")?;
+            let (score, table) = ev.evaluate_recorded(&best.x, 10);
+            let (a, _) =
+                sts_opt::report::analyse(&model, &table).map_err(|e| anyhow::anyhow!(e))?;
+            println!(
+                "  point {k} {point:?}: cost {:.6}, GRF DoA {:.1} %, knee moment DoA {:.1} %",
+                score.total, a.grf_doa, a.knee_doa
+            );
+            Ok((point.clone(), score.total, a.grf_doa, a.knee_doa))
+        })
+        .collect();
+    let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
+    let mut csv = axes
+        .iter()
+        .map(|a| a.name.clone())
+        .collect::<Vec<_>>()
+        .join(",");
+    csv.push_str(",cost,grf_doa_percent,knee_moment_doa_percent\n");
+    for (p, cost, g, kd) in &rows {
+        csv.push_str(&format!(
+            "{},{cost:?},{g:?},{kd:?}\n",
+            p.iter()
+                .map(|v| format!("{v:?}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        ));
+    }
+    write_atomic(&root.join("sweep.csv"), csv.as_bytes())?;
+    let x: Vec<f64> = rows.iter().map(|r| r.0[0]).collect();
+    let chart = |title: &str, unit: &str, y: Vec<f64>| sts_opt::svg::Chart {
+        title: title.into(),
+        x_label: axes[0].name.clone(),
+        y_label: unit.into(),
+        series: vec![sts_opt::svg::Series {
+            name: title.into(),
+            x: x.clone(),
+            y,
+            dashed: false,
+        }],
+        markers: vec![],
+    };
+    let svg = sts_opt::svg::grid(
+        &[
+            chart("cost", "score", rows.iter().map(|r| r.1).collect()),
+            chart(
+                "vertical GRF asymmetry",
+                "%",
+                rows.iter().map(|r| r.2).collect(),
+            ),
+            chart(
+                "knee moment asymmetry",
+                "%",
+                rows.iter().map(|r| r.3).collect(),
+            ),
+        ],
+        3,
+    );
+    write_atomic(&root.join("sweep.svg"), svg.as_bytes())?;
+    println!(
+        "wrote {} and {}",
+        root.join("sweep.csv").display(),
+        root.join("sweep.svg").display()
+    );
     Ok(())
 }
 
@@ -614,6 +800,15 @@ fn run(cli: Cli) -> Result<()> {
                 m.dofs.len(),
                 m.muscles.len()
             );
+        }
+        Command::Sweep {
+            scenario,
+            args,
+            name,
+            results,
+            init,
+        } => {
+            sweep(&scenario, &args, name, &results, init)?;
         }
         Command::Report {
             input,

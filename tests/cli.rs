@@ -294,3 +294,76 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     assert_eq!(score["total"], cp["best"]["score"]["total"]);
     assert!(eval_dir.join("trajectory.sto").exists());
 }
+
+#[test]
+fn sweep_runs_each_point_and_rejects_bad_ranges() {
+    let root = std::env::temp_dir().join(format!("sts-opt-cli-sweep-{}", std::process::id()));
+    let out = sts_opt(&[
+        "sweep",
+        "scenarios/prosthesis.ron",
+        "prosthesis.knee.stiffness=0.1:0.3:0.1",
+        "objective.duration=0.1",
+        "optimizer.generations=1",
+        "optimizer.batch=1",
+        "optimizer.population=4",
+        "--name",
+        "s",
+        "--results",
+        root.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(root.join("sweeps/s/sweep.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(
+        lines[0],
+        "prosthesis.knee.stiffness,cost,grf_doa_percent,knee_moment_doa_percent"
+    );
+    assert_eq!(lines.len(), 4);
+    assert!(
+        lines[3].starts_with("0.30000000000000004,") || lines[3].starts_with("0.3,"),
+        "{}",
+        lines[3]
+    );
+    assert!(
+        std::fs::read_to_string(root.join("sweeps/s/sweep.svg"))
+            .unwrap()
+            .contains("<path")
+    );
+    // Each point locked its value: the point's best.par carries it with std 0.
+    let par = std::fs::read_to_string(root.join("sweeps/s/prosthesis/point-0/best.par")).unwrap();
+    let line = par
+        .lines()
+        .find(|l| l.starts_with("prosthesis.knee.stiffness"))
+        .unwrap();
+    let f: Vec<&str> = line.split_whitespace().collect();
+    assert_eq!((f[1], f[3]), ("0.1", "0.0"));
+    for (arg, message) in [
+        (
+            "prosthesis.knee.stiffness=0.1:0.3:0",
+            "step must be positive",
+        ),
+        ("prosthesis.knee.stiffness=0.3:0.1:0.1", "greater than stop"),
+        (
+            "prosthesis.kne.stiffness=0.1:0.3:0.1",
+            "unknown parameter `prosthesis.kne.stiffness`",
+        ),
+    ] {
+        let out = sts_opt(&[
+            "sweep",
+            "scenarios/prosthesis.ron",
+            arg,
+            "--results",
+            root.to_str().unwrap(),
+        ]);
+        assert!(!out.status.success());
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains(message),
+            "{arg}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}

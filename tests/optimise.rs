@@ -560,3 +560,58 @@ fn a_symmetric_result_initialises_both_sides_of_the_prosthesis_scenario() {
     assert_eq!(v(&space, "phase1.hamstrings_r.KL"), expected);
     assert_eq!(v(&space, "phase1.hamstrings_l.KL"), expected);
 }
+
+#[test]
+fn sweep_ranges_expand_and_bad_ones_are_refused() {
+    use sts_opt::sweep::{grid, parse_axis};
+    let a = parse_axis("prosthesis.knee.stiffness=0.1:0.5:0.1").unwrap();
+    assert_eq!(a.name, "prosthesis.knee.stiffness");
+    assert_eq!(a.values.len(), 5);
+    assert!((a.values[4] - 0.5).abs() < 1e-12);
+    assert!(
+        parse_axis("k=0.1:0.5:0")
+            .unwrap_err()
+            .contains("step must be positive")
+    );
+    assert!(
+        parse_axis("k=0.5:0.1:0.1")
+            .unwrap_err()
+            .contains("greater than stop")
+    );
+    assert!(
+        parse_axis("k=0.1:x:0.1")
+            .unwrap_err()
+            .contains("not a number")
+    );
+    assert!(
+        parse_axis("k0.1:0.5:0.1")
+            .unwrap_err()
+            .contains("expected NAME=START:STOP:STEP")
+    );
+    let b = parse_axis("c=1:2:1").unwrap();
+    assert_eq!(grid(&[a, b]).len(), 10);
+}
+
+#[test]
+fn bound_prosthesis_parameters_reach_the_passive_joints() {
+    // A known stiffness and damping give the known torque: τ = −k·(q − q0) − c·q̇.
+    let s = quick("scenarios/prosthesis.ron", &[]);
+    let mut sim = sts_opt::sim::Simulation::new(s.model.clone());
+    let b = s.prosthesis[0];
+    let (k_deg, c_deg) = (0.5, 0.02);
+    let per_rad = sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+    sim.set_passive_joint(b.passive_joint, k_deg * per_rad, c_deg * per_rad);
+    let mut c = sts_opt::controller::ConstantExcitation::uniform(&s.model, 0.01);
+    sim.step(&mut c).unwrap();
+    let dof = s.model.passive_joints[b.passive_joint].dof;
+    let (q, qd) = (sim.state().q[dof], sim.state().qdot[dof]);
+    sim.step(&mut c).unwrap();
+    let expected = -k_deg * per_rad * q - c_deg * per_rad * qd;
+    assert!((sim.state().passive_torques[b.passive_joint] - expected).abs() < 1e-9);
+    assert_eq!(
+        sim.model().passive_joints[b.passive_joint].stiffness,
+        k_deg * per_rad
+    );
+    let name = &s.params.params[b.stiffness].name;
+    assert_eq!(name, "prosthesis.knee.stiffness");
+}

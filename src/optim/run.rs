@@ -140,6 +140,8 @@ pub enum Reporter {
     Lines,
     /// JSON-lines events on stdout.
     Json,
+    /// Nothing (runs inside a sweep).
+    Quiet,
 }
 
 /// How a call to [`drive`] ended.
@@ -459,6 +461,7 @@ pub fn drive(
                 row.sigma,
                 row.evals_per_s
             ),
+            Reporter::Quiet => {}
             Reporter::Json => println!(
                 "{}",
                 serde_json::json!({"event": "generation", "round": row.round, "generation": row.generation,

@@ -1,0 +1,62 @@
+//! Parameter sweeps: `name=START:STOP:STEP` ranges expanded into a grid of locked values, each
+//! point re-optimised from the same initial guess; results tabulated and plotted.
+
+/// One swept parameter and its values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepAxis {
+    /// Parameter name.
+    pub name: String,
+    /// Values, START to STOP inclusive in steps of STEP.
+    pub values: Vec<f64>,
+}
+
+/// Parses `name=START:STOP:STEP`; rejects a zero or negative step, start > stop and non-numbers.
+pub fn parse_axis(arg: &str) -> Result<SweepAxis, String> {
+    let (name, range) = arg
+        .split_once('=')
+        .ok_or_else(|| format!("`{arg}`: expected NAME=START:STOP:STEP"))?;
+    let parts: Vec<&str> = range.split(':').collect();
+    if parts.len() != 3 {
+        return Err(format!(
+            "`{arg}`: expected NAME=START:STOP:STEP, found {} fields after `=`",
+            parts.len()
+        ));
+    }
+    let num = |s: &str| {
+        s.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("`{arg}`: `{s}` is not a number"))
+    };
+    let (start, stop, step) = (num(parts[0])?, num(parts[1])?, num(parts[2])?);
+    if !(start.is_finite() && stop.is_finite() && step.is_finite()) {
+        return Err(format!("`{arg}`: values must be finite"));
+    }
+    if step <= 0.0 {
+        return Err(format!("`{arg}`: the step must be positive, found {step}"));
+    }
+    if start > stop {
+        return Err(format!(
+            "`{arg}`: start {start} is greater than stop {stop}"
+        ));
+    }
+    let n = ((stop - start) / step + 1e-9).floor() as usize + 1;
+    if n > 10_000 {
+        return Err(format!("`{arg}`: {n} points is too many"));
+    }
+    Ok(SweepAxis {
+        name: name.trim().to_string(),
+        values: (0..n).map(|i| start + i as f64 * step).collect(),
+    })
+}
+
+/// The cartesian product of the axes' values, first axis slowest.
+pub fn grid(axes: &[SweepAxis]) -> Vec<Vec<f64>> {
+    let mut points = vec![Vec::new()];
+    for a in axes {
+        points = points
+            .iter()
+            .flat_map(|p| a.values.iter().map(move |&v| [p.clone(), vec![v]].concat()))
+            .collect();
+    }
+    points
+}
