@@ -465,7 +465,7 @@ fn sweep(
         root.display()
     );
     let interrupt = Arc::new(AtomicBool::new(false));
-    let rows: Vec<Result<(Vec<f64>, f64, f64, f64)>> = points
+    let rows: Vec<Result<SweepRow>> = points
         .par_iter()
         .enumerate()
         .map(|(k, point)| {
@@ -489,7 +489,12 @@ fn sweep(
                 "  point {k} {point:?}: cost {:.6}, GRF DoA {:.1} %, knee moment DoA {:.1} %",
                 score.total, a.grf_doa, a.knee_doa
             );
-            Ok((point.clone(), score.total, a.grf_doa, a.knee_doa))
+            Ok(SweepRow {
+                point: point.clone(),
+                cost: score.total,
+                grf_doa: a.grf_doa,
+                knee_doa: a.knee_doa,
+            })
         })
         .collect();
     let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
@@ -499,7 +504,13 @@ fn sweep(
         .collect::<Vec<_>>()
         .join(",");
     csv.push_str(",cost,grf_doa_percent,knee_moment_doa_percent\n");
-    for (p, cost, g, kd) in &rows {
+    for SweepRow {
+        point: p,
+        cost,
+        grf_doa: g,
+        knee_doa: kd,
+    } in &rows
+    {
         csv.push_str(&format!(
             "{},{cost:?},{g:?},{kd:?}\n",
             p.iter()
@@ -509,7 +520,7 @@ fn sweep(
         ));
     }
     write_atomic(&root.join("sweep.csv"), csv.as_bytes())?;
-    let x: Vec<f64> = rows.iter().map(|r| r.0[0]).collect();
+    let x: Vec<f64> = rows.iter().map(|r| r.point[0]).collect();
     let chart = |title: &str, unit: &str, y: Vec<f64>| sts_opt::svg::Chart {
         title: title.into(),
         x_label: axes[0].name.clone(),
@@ -524,16 +535,16 @@ fn sweep(
     };
     let svg = sts_opt::svg::grid(
         &[
-            chart("cost", "score", rows.iter().map(|r| r.1).collect()),
+            chart("cost", "score", rows.iter().map(|r| r.cost).collect()),
             chart(
                 "vertical GRF asymmetry",
                 "%",
-                rows.iter().map(|r| r.2).collect(),
+                rows.iter().map(|r| r.grf_doa).collect(),
             ),
             chart(
                 "knee moment asymmetry",
                 "%",
-                rows.iter().map(|r| r.3).collect(),
+                rows.iter().map(|r| r.knee_doa).collect(),
             ),
         ],
         3,
