@@ -381,6 +381,14 @@ fn write_opensim_motion(out: &Path, model: &Model, table: &sts_opt::output::Tabl
     Ok(())
 }
 
+/// One sweep point's outcome.
+struct SweepRow {
+    point: Vec<f64>,
+    cost: f64,
+    grf_doa: f64,
+    knee_doa: f64,
+}
+
 fn sweep(
     scenario: &Path,
     args: &[String],
