@@ -810,6 +810,17 @@ fn run(cli: Cli) -> Result<()> {
                     pj.damping = get("damping")? * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
                 }
             }
+            // Default coordinate values: the settled seated pose our simulations start from.
+            if let Some((dof, search, load)) = m.settle {
+                let shared = Arc::new(m.clone());
+                m.dofs[dof].initial = sts_opt::sim::settle_height(
+                    &shared,
+                    &m.initial_coordinates(),
+                    dof,
+                    search,
+                    load,
+                );
+            }
             write_atomic(&out, sts_opt::osim::model_to_osim(&m).as_bytes())
                 .with_context(|| format!("cannot write {}", out.display()))?;
             println!(

@@ -165,7 +165,17 @@ pub fn model_to_osim(model: &Model) -> String {
         s,
         r#"<ContactHalfSpace name="ground_plane"><socket_frame>/ground</socket_frame><location>0 0 0</location><orientation>0 0 -1.5707963267948966</orientation></ContactHalfSpace>"#
     );
-    let mut spheres: Vec<(String, usize, f64)> = Vec::new();
+    // OpenSim has no box contact: the chair seat becomes a half-space at its top surface, paired
+    // only with spheres that start above it (the buttocks).
+    let seat_top = model.chair.as_ref().map(|c| c.centre.y + c.half_extents.y);
+    if let Some(top) = seat_top {
+        let _ = writeln!(
+            s,
+            r#"<ContactHalfSpace name="chair_top"><socket_frame>/ground</socket_frame><location>0 {top:?} 0</location><orientation>0 0 -1.5707963267948966</orientation></ContactHalfSpace>"#
+        );
+    }
+    let poses = crate::model::kinematics::body_poses(model, &model.initial_coordinates());
+    let mut spheres: Vec<(String, usize, bool)> = Vec::new();
     for c in &model.contacts {
         let body = &model.bodies[c.body].name;
         let centres: Vec<(String, rapier3d_f64::na::Vector3<f64>)> = match c.shape {
@@ -184,7 +194,9 @@ pub fn model_to_osim(model: &Model) -> String {
                 v3(&centre),
                 c.shape.radius()
             );
-            spheres.push((name, c.material, c.shape.radius()));
+            let height = (poses[c.body] * rapier3d_f64::na::Point3::from(centre)).y;
+            let on_chair = seat_top.is_some_and(|top| height > top);
+            spheres.push((name, c.material, on_chair));
         }
     }
     let _ = writeln!(s, "</objects></ContactGeometrySet>");
@@ -218,13 +230,16 @@ pub fn model_to_osim(model: &Model) -> String {
         );
         let _ = writeln!(s, "</Millard2012EquilibriumMuscle>");
     }
-    let ground = &model.materials[model.ground_material];
-    for (name, material, _) in &spheres {
+    for (name, material, on_chair) in &spheres {
         let m = &model.materials[*material];
-        let p = crate::contact::PairProperties::combine(m, ground);
+        let (env, plane) = match (&model.chair, on_chair) {
+            (Some(chair), true) => (&model.materials[chair.material], "chair_top"),
+            _ => (&model.materials[model.ground_material], "ground_plane"),
+        };
+        let p = crate::contact::PairProperties::combine(m, env);
         let _ = writeln!(
             s,
-            r#"<HuntCrossleyForce name="contact_{name}"><HuntCrossleyForce_ContactParametersSet><objects><HuntCrossleyForce_ContactParameters><geometry>{name} ground_plane</geometry><stiffness>{:?}</stiffness><dissipation>{:?}</dissipation><static_friction>{:?}</static_friction><dynamic_friction>{:?}</dynamic_friction><viscous_friction>{:?}</viscous_friction></HuntCrossleyForce_ContactParameters></objects></HuntCrossleyForce_ContactParametersSet><transition_velocity>{:?}</transition_velocity></HuntCrossleyForce>"#,
+            r#"<HuntCrossleyForce name="contact_{name}"><HuntCrossleyForce_ContactParametersSet><objects><HuntCrossleyForce_ContactParameters><geometry>{name} {plane}</geometry><stiffness>{:?}</stiffness><dissipation>{:?}</dissipation><static_friction>{:?}</static_friction><dynamic_friction>{:?}</dynamic_friction><viscous_friction>{:?}</viscous_friction></HuntCrossleyForce_ContactParameters></objects></HuntCrossleyForce_ContactParametersSet><transition_velocity>{:?}</transition_velocity></HuntCrossleyForce>"#,
             p.stiffness,
             p.dissipation,
             p.static_friction,
