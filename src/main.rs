@@ -144,6 +144,9 @@ enum Command {
         /// Output folder (default: <run folder>/report, or report/ beside the .par file).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// A baseline report's analysis.json: adds the compensation table (this model against it).
+        #[arg(long)]
+        baseline: Option<PathBuf>,
     },
     /// Write the model as an OpenSim 4 .osim file (bodies, CustomJoints with our DoF names, axes,
     /// order and ranges, Millard2012EquilibriumMuscles, contact spheres and ground half-space,
@@ -844,7 +847,18 @@ fn run(cli: Cli) -> Result<()> {
             input,
             scenario,
             out,
+            baseline,
         } => {
+            let baseline: Option<sts_opt::report::Analysis> = match baseline {
+                Some(p) => Some(
+                    serde_json::from_str(
+                        &std::fs::read_to_string(&p)
+                            .with_context(|| format!("cannot read {}", p.display()))?,
+                    )
+                    .with_context(|| format!("{}: not an analysis.json", p.display()))?,
+                ),
+                None => None,
+            };
             let (s, x, _) = scenario_and_values(&input, scenario)?;
             let out = out.unwrap_or_else(|| {
                 if input.is_dir() {
@@ -869,9 +883,16 @@ fn run(cli: Cli) -> Result<()> {
                 sto_string(&table, &model.name, false).as_bytes(),
             )?;
             write_atomic(&out.join("trajectory.csv"), csv_string(&table).as_bytes())?;
-            let a =
-                sts_opt::report::write_report(&out, &model, &table, Some(&score), &history, &title)
-                    .map_err(|e| anyhow::anyhow!(e))?;
+            let a = sts_opt::report::write_report(
+                &out,
+                &model,
+                &table,
+                Some(&score),
+                &history,
+                &title,
+                baseline.as_ref(),
+            )
+            .map_err(|e| anyhow::anyhow!(e))?;
             println!(
                 "report in {} (score {:.6}; seat-off {}; end {})",
                 out.join("report.md").display(),

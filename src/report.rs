@@ -8,13 +8,13 @@ use crate::objective::Score;
 use crate::optim::run::HistoryRow;
 use crate::output::{Table, write_atomic};
 use crate::svg::{Chart, Series, grid};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
 /// Everything computed about a rise.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Analysis {
     /// Seat-off time (s).
     pub seat_off: Option<f64>,
@@ -187,6 +187,7 @@ pub fn write_report(
     score: Option<&Score>,
     history: &[HistoryRow],
     title: &str,
+    baseline: Option<&Analysis>,
 ) -> Result<Analysis, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let (a, moments) = analyse(model, t)?;
@@ -397,7 +398,10 @@ pub fn write_report(
     if !history.is_empty() {
         write("history.svg", grid(&[hist], 1))?;
     }
-    let md = markdown(model, &a, score, history, title);
+    let mut md = markdown(model, &a, score, history, title);
+    if let Some(b) = baseline {
+        md.push_str(&compensation(&a, b));
+    }
     write_atomic(&dir.join("report.md"), md.as_bytes()).map_err(|e| e.to_string())?;
     write_atomic(
         &dir.join("analysis.json"),
@@ -619,6 +623,85 @@ fn markdown(
         .filter(|p| !history.is_empty() || **p != "history.svg")
     {
         let _ = writeln!(s, "![{p}]({p})");
+    }
+    s
+}
+
+fn row(s: &mut String, name: &str, this: f64, base: f64, unit: &str) {
+    let _ = writeln!(
+        s,
+        "| {name} | {this:.2} {unit} | {base:.2} {unit} | {:+.2} {unit} |",
+        this - base
+    );
+}
+
+/// The compensation table of a prosthesis rise against a baseline rise (right = sound side).
+pub fn compensation(a: &Analysis, b: &Analysis) -> String {
+    let mut s = String::from(
+        "\n## Compensation: this model against the baseline\n\n| quantity | this model | baseline | difference |\n|---|---|---|---|\n",
+    );
+    let t = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    row(&mut s, "seat-off", t(a.seat_off), t(b.seat_off), "s");
+    row(&mut s, "end of motion", t(a.end), t(b.end), "s");
+    row(
+        &mut s,
+        "DoA vertical GRF (Highsmith prostheses 53–69 %)",
+        a.grf_doa,
+        b.grf_doa,
+        "%",
+    );
+    row(&mut s, "DoA peak knee moment", a.knee_doa, b.knee_doa, "%");
+    row(&mut s, "DoA peak hip moment", a.hip_doa, b.hip_doa, "%");
+    for (k, side) in ["right (sound)", "left (prosthetic)"].iter().enumerate() {
+        row(
+            &mut s,
+            &format!("peak knee extension moment, {side}"),
+            a.peak_knee_moment[k],
+            b.peak_knee_moment[k],
+            "Nm",
+        );
+        row(
+            &mut s,
+            &format!("peak hip extension moment, {side}"),
+            a.peak_hip_moment[k],
+            b.peak_hip_moment[k],
+            "Nm",
+        );
+        row(
+            &mut s,
+            &format!("knee quasi-stiffness, {side}"),
+            a.knee_quasi_stiffness[k].0,
+            b.knee_quasi_stiffness[k].0,
+            "Nm/deg",
+        );
+    }
+    for d in [
+        "ankle_angle_r",
+        "ankle_angle_l",
+        "lumbar_extension",
+        "lumbar_bending",
+        "lumbar_rotation",
+        "thorax_extension",
+    ] {
+        if let (Some(x), Some(y)) = (a.peak_moments.get(d), b.peak_moments.get(d)) {
+            row(&mut s, &format!("peak |moment| {d}"), *x, *y, "Nm");
+        }
+    }
+    for d in [
+        "lumbar_extension",
+        "thorax_extension",
+        "pelvis_tilt",
+        "lumbar_bending",
+    ] {
+        if let (Some(x), Some(y)) = (a.ranges.get(d), b.ranges.get(d)) {
+            row(&mut s, &format!("{d} min"), x.0, y.0, "deg");
+            row(&mut s, &format!("{d} max"), x.1, y.1, "deg");
+        }
+    }
+    for (m, f) in &a.peak_muscle_forces {
+        if let Some(g) = b.peak_muscle_forces.get(m) {
+            row(&mut s, &format!("peak force {m}"), *f, *g, "N");
+        }
     }
     s
 }

@@ -115,7 +115,7 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
             evals_per_s: 10.0,
         })
         .collect();
-    let a = write_report(&dir, &m, &t, None, &history, "test").unwrap();
+    let a = write_report(&dir, &m, &t, None, &history, "test", None).unwrap();
     for p in PLOTS {
         let svg = std::fs::read_to_string(dir.join(p)).unwrap();
         assert!(svg.starts_with("<svg") && svg.contains("<path"), "{p}");
@@ -151,6 +151,19 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
         a.grf_doa
     )));
     let (a2, _) = analyse(&m, &t).unwrap();
+    // Against itself, every compensation difference is zero.
+    let table = sts_opt::report::compensation(&a2, &a2);
+    assert!(table.contains("| DoA peak knee moment |"));
+    for line in table
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| quantity"))
+    {
+        let last = line.trim_end_matches(" |").rsplit("| ").next().unwrap();
+        assert!(
+            last.starts_with("+0.00") || last.starts_with("NaN"),
+            "{line}"
+        );
+    }
     assert_eq!(
         a2.peak_muscle_forces["vasti_r"],
         t.series("vasti_r.force")
