@@ -875,7 +875,9 @@ fn run(cli: Cli) -> Result<()> {
             };
             let title = format!("sts-opt report: {} ({})", s.spec.name, input.display());
             let model = s.model.clone();
-            let (score, table) = Evaluator::new(s).evaluate_recorded(&x, 10);
+            // Frames at 100 Hz.
+            let interval = (0.01 / model.time_step).round().max(1.0) as u64;
+            let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
             write_atomic(
