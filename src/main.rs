@@ -636,6 +636,22 @@ fn optimise(
             }
         }
     }
+    if let Some(b) = &cp.best
+        && outcome == Outcome::Finished
+    {
+        let s = ev.scenario();
+        let interval = (0.01 / s.model.time_step).round().max(1.0) as u64;
+        let (score, table) = ev.evaluate_recorded(&b.x, interval);
+        let history = sts_opt::report::read_history(&dir.join("history.csv"))
+            .map_err(|e| anyhow::anyhow!(e))?;
+        let out = dir.join("report");
+        let title = format!("sts-opt report: {} ({})", s.spec.name, dir.display());
+        sts_opt::report::write_report(&out, &s.model, &table, Some(&score), &history, &title, None)
+            .map_err(|e| anyhow::anyhow!(e))?;
+        if !json {
+            println!("report: {}", out.join("report.md").display());
+        }
+    }
     if let Some(b) = &cp.best {
         for pb in &ev.scenario().prosthesis {
             let (k, c) = (&pb.stiffness, &pb.damping);
