@@ -253,14 +253,7 @@ pub struct Scenario {
 }
 
 fn position(text: &str, needle: &str) -> (usize, usize) {
-    let offset = text.find(needle).unwrap_or(0);
-    let before = &text[..offset];
-    let line = before.matches('\n').count() + 1;
-    let column = before
-        .rfind('\n')
-        .map_or(before.len(), |nl| before.len() - nl - 1)
-        + 1;
-    (line, column)
+    crate::model::load::line_col(text, text.find(needle).unwrap_or(0))
 }
 
 /// A scenario as RON text that reads back identically (struct names, implicit `Some`).

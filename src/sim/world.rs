@@ -284,30 +284,6 @@ impl World {
             }
         }
     }
-
-    /// Sets every body's velocity to zero.
-    pub fn zero_velocities(&mut self) {
-        match self.formulation {
-            JointFormulation::Multibody => {
-                let link = *self
-                    .multibody_joints
-                    .rigid_body_link(self.handles[0])
-                    .expect("root link");
-                let mb = self
-                    .multibody_joints
-                    .get_multibody_mut(link.multibody)
-                    .expect("multibody");
-                mb.generalized_velocity_mut().fill(0.0);
-            }
-            JointFormulation::Impulse => {
-                for &h in &self.handles {
-                    let rb = &mut self.bodies[h];
-                    rb.set_linvel(Vector::ZERO, true);
-                    rb.set_angvel(Vector::ZERO, true);
-                }
-            }
-        }
-    }
 }
 
 /// Whether a DoF is a rotation of a non-root joint (the ones that carry joint torques).
