@@ -11,7 +11,7 @@ use sts_opt::evaluate::Evaluator;
 use sts_opt::model::load::load_model;
 use sts_opt::model::{JointFormulation, Model};
 use sts_opt::optim::run::{
-    Outcome, Reporter, create_run_dir, drive, initial_checkpoint, read_checkpoint, utc_now,
+    Outcome, Reporter, create_run_dir, default_run_name, drive, initial_checkpoint, read_checkpoint,
 };
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
 use sts_opt::params::ParFile;
@@ -458,13 +458,7 @@ fn sweep(
         indices.push(i);
     }
     let points = sts_opt::sweep::grid(&axes);
-    let name = name.unwrap_or_else(|| {
-        utc_now()
-            .replace([':', '-'], "")
-            .replace('T', "-")
-            .trim_end_matches('Z')
-            .to_string()
-    });
+    let name = name.unwrap_or_else(default_run_name);
     let root = results.join("sweeps").join(&name);
     println!(
         "sweep `{name}`: {} points of {} -> {}",
@@ -704,13 +698,7 @@ fn run(cli: Cli) -> Result<()> {
                     "warning: init file parameter `{n}` matches no parameter of the scenario"
                 );
             }
-            let name = name.unwrap_or_else(|| {
-                utc_now()
-                    .replace([':', '-'], "")
-                    .replace('T', "-")
-                    .trim_end_matches('Z')
-                    .to_string()
-            });
+            let name = name.unwrap_or_else(default_run_name);
             let dir = create_run_dir(&s, &results, &name).map_err(|e| anyhow::anyhow!("{e}"))?;
             let cp = initial_checkpoint(&s);
             optimise(s, cp, &dir, json)?;

@@ -3,7 +3,7 @@
 //! builds the parameter space and the controller layout; `key=value` overrides change any setting.
 
 use crate::model::Model;
-use crate::model::load::load_model;
+use crate::model::load::{load_model, ron_options};
 use crate::objective::{Measures, ObjectiveSpec};
 use crate::params::{ParamInit, ParameterSpace};
 use crate::reflex::{
@@ -269,13 +269,6 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
         (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
     })
-}
-
-fn ron_options() -> ron::Options {
-    ron::Options::default().with_default_extension(
-        ron::extensions::Extensions::IMPLICIT_SOME
-            | ron::extensions::Extensions::UNWRAP_VARIANT_NEWTYPES,
-    )
 }
 
 /// Applies `path=value` to the scenario as a JSON tree (settings by name, list items by index).

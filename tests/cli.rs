@@ -1,5 +1,7 @@
 //! The command line as users call it.
 
+mod common;
+
 use std::process::Command;
 
 fn sts_opt(args: &[&str]) -> std::process::Output {
@@ -164,14 +166,6 @@ fn help_teaches_units() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("moment arms (m)"));
 }
 
-fn history_without_rates(dir: &std::path::Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("history.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-        .collect()
-}
-
 const QUICK: [&str; 5] = [
     "objective.duration=0.25",
     "optimizer.population=6",
@@ -237,8 +231,8 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(
-        history_without_rates(&dir("straight")),
-        history_without_rates(&dir("killed"))
+        common::history_without_rates(&dir("straight")),
+        common::history_without_rates(&dir("killed"))
     );
 
     let mut interrupted = start_run(&root, "interrupted");
@@ -257,8 +251,8 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     let out = sts_opt(&["resume", dir("interrupted").to_str().unwrap(), "--json"]);
     assert!(out.status.success());
     assert_eq!(
-        history_without_rates(&dir("straight")),
-        history_without_rates(&dir("interrupted"))
+        common::history_without_rates(&dir("straight")),
+        common::history_without_rates(&dir("interrupted"))
     );
     let par = |n: &str| std::fs::read_to_string(dir(n).join("best.par")).unwrap();
     assert_eq!(par("straight"), par("killed"));

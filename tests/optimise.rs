@@ -384,14 +384,6 @@ fn basal_metabolic_rate_at_rest() {
     assert!((e - 1.51 * m.total_mass()).abs() < 1e-9);
 }
 
-fn history_without_rates(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("history.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-        .collect()
-}
-
 fn run_to_end(s: Scenario, root: &Path, name: &str, interrupt_first: bool) -> PathBuf {
     let dir = create_run_dir(&s, root, name).unwrap();
     let mut cp = initial_checkpoint(&s);
@@ -433,7 +425,10 @@ fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
         "resumed",
         true,
     );
-    let (ha, hb) = (history_without_rates(&a), history_without_rates(&b));
+    let (ha, hb) = (
+        common::history_without_rates(&a),
+        common::history_without_rates(&b),
+    );
     assert_eq!(
         ha.len(),
         1 + 2 * 2 * 4,
@@ -465,7 +460,10 @@ fn results_do_not_depend_on_the_thread_count() {
         "two",
         false,
     );
-    assert_eq!(history_without_rates(&a), history_without_rates(&b));
+    assert_eq!(
+        common::history_without_rates(&a),
+        common::history_without_rates(&b)
+    );
 }
 
 #[test]

@@ -147,6 +147,14 @@ impl Sources {
     }
 }
 
+/// The RON dialect of every sts-opt file: `Some` implied, newtype variants unwrapped.
+pub fn ron_options() -> ron::Options {
+    ron::Options::default().with_default_extension(
+        ron::extensions::Extensions::IMPLICIT_SOME
+            | ron::extensions::Extensions::UNWRAP_VARIANT_NEWTYPES,
+    )
+}
+
 /// 1-based line and column of a byte offset in `text`.
 pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
@@ -362,11 +370,7 @@ fn parse_file(path: &Path, sources: &mut Sources) -> Result<(ModelFile, usize), 
             message: format!("cannot read model file: {e}"),
         }]
     })?;
-    let options = ron::Options::default().with_default_extension(
-        ron::extensions::Extensions::IMPLICIT_SOME
-            | ron::extensions::Extensions::UNWRAP_VARIANT_NEWTYPES,
-    );
-    let parsed: Result<ModelFile, _> = options.from_str(&text);
+    let parsed: Result<ModelFile, _> = ron_options().from_str(&text);
     sources.files.push((path.to_path_buf(), text));
     let file = sources.files.len() - 1;
     match parsed {

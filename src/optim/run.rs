@@ -528,6 +528,15 @@ pub fn create_run_dir(s: &Scenario, root: &Path, name: &str) -> Result<PathBuf, 
     Ok(dir)
 }
 
+/// Default run or sweep folder name: the UTC time as `YYYYMMDD-HHMMSS`.
+pub fn default_run_name() -> String {
+    utc_now()
+        .replace([':', '-'], "")
+        .replace('T', "-")
+        .trim_end_matches('Z')
+        .to_string()
+}
+
 /// Current UTC time as `YYYY-MM-DDTHH:MM:SSZ`.
 pub fn utc_now() -> String {
     let secs = std::time::SystemTime::now()

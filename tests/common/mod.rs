@@ -52,3 +52,12 @@ impl Controller for HoldController {
         }
     }
 }
+
+/// A run's `history.csv` lines without the machine-dependent `evals_per_s` column.
+pub fn history_without_rates(dir: &std::path::Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("history.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
