@@ -2,8 +2,8 @@
 //! (seat-off, end of motion), phase ratio, degrees of asymmetry, knee quasi-stiffness, peaks,
 //! joint ranges and net joint moments. Every function reads data; none reaches into the optimiser.
 
-use crate::model::Model;
 use crate::model::kinematics::moment_arm;
+use crate::model::{JointKind, Model};
 use crate::output::Table;
 
 /// A column of a table, or an error naming it.
@@ -86,8 +86,9 @@ pub fn quasi_stiffness(angle_rad: &[f64], moment: &[f64], idx: &[usize]) -> (f64
 }
 
 /// Net joint moment (Nm) about every DoF in every frame: muscle force × moment arm (from the
-/// model's geometry at the recorded pose) plus ligament, actuator and passive torques. Columns
-/// `<dof>.moment`; translations get the net muscle force along them (N).
+/// model's geometry at the recorded pose) plus ligament, actuator and passive torques and the
+/// joint's viscous damping (−c·q̇, lumbar and thorax). Columns `<dof>.moment`; translations get
+/// the net muscle force along them (N).
 pub fn net_joint_moments(model: &Model, t: &Table) -> Result<Table, String> {
     let dofs: Vec<usize> = (0..model.dofs.len()).collect();
     let q_cols: Vec<usize> = model
@@ -113,6 +114,17 @@ pub fn net_joint_moments(model: &Model, t: &Table) -> Result<Table, String> {
                 .collect()
         })
         .collect();
+    let damped: Vec<(usize, f64, usize)> = model
+        .dofs
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| d.damping > 0.0 && model.joints[d.joint].kind != JointKind::Free)
+        .map(|(i, d)| {
+            t.column(&format!("{}_speed", d.name))
+                .map(|c| (i, d.damping, c))
+                .ok_or(format!("no column `{}_speed`", d.name))
+        })
+        .collect::<Result<_, _>>()?;
     let crossing: Vec<Vec<usize>> = (0..model.muscles.len())
         .map(|m| model.muscle_dofs(m))
         .collect();
@@ -133,6 +145,9 @@ pub fn net_joint_moments(model: &Model, t: &Table) -> Result<Table, String> {
         }
         for (d, cols) in extra.iter().enumerate() {
             m[d] += cols.iter().map(|&c| row[c]).sum::<f64>();
+        }
+        for &(d, damping, c) in &damped {
+            m[d] -= damping * row[c];
         }
         let mut out = vec![row[0]];
         out.extend(m);

@@ -79,8 +79,11 @@ pub struct RangeSpec {
     pub start_time: f64,
 }
 
-/// A foot kept in place: ∫|y − y(0)| dt / T (vertical) and ∫‖(x, z) − (x, z)(0)‖ dt / T
-/// (horizontal, sliding) of the body's COM position.
+/// A foot kept in place: ∫|y − y(0)| dt / T (vertical) and
+/// ∫max(0, ‖(x, z) − (x, z)(0)‖ − allowance) dt / T (horizontal, sliding) of the body's COM
+/// position. The allowance lets a term be exactly zero for a foot that stays within it, so the
+/// term measures the criterion (no slide beyond 2 cm) rather than creep a friction model with a
+/// transition speed always has.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FootSpec {
@@ -90,6 +93,9 @@ pub struct FootSpec {
     pub vertical_weight: f64,
     /// Weight of the horizontal displacement (per m).
     pub horizontal_weight: f64,
+    /// Horizontal displacement that is not penalised (m); 0 penalises any.
+    #[serde(default)]
+    pub horizontal_allowance: f64,
 }
 
 /// Early termination of hopeless candidates.
@@ -203,6 +209,7 @@ struct Foot {
     name: String,
     vertical_weight: f64,
     horizontal_weight: f64,
+    horizontal_allowance: f64,
     start: Option<(f64, f64, f64)>,
     vertical: f64,
     horizontal: f64,
@@ -305,6 +312,7 @@ impl Measures {
                     name: f.body.clone(),
                     vertical_weight: f.vertical_weight,
                     horizontal_weight: f.horizontal_weight,
+                    horizontal_allowance: f.horizontal_allowance,
                     start: None,
                     vertical: 0.0,
                     horizontal: 0.0,
@@ -392,7 +400,7 @@ impl Measures {
             let p = state.body_poses[f.body].translation.vector;
             let (x0, y0, z0) = *f.start.get_or_insert((p.x, p.y, p.z));
             f.vertical += (p.y - y0).abs() * dt;
-            f.horizontal += (p.x - x0).hypot(p.z - z0) * dt;
+            f.horizontal += ((p.x - x0).hypot(p.z - z0) - f.horizontal_allowance).max(0.0) * dt;
         }
     }
 

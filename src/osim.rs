@@ -321,13 +321,17 @@ pub fn motion(model: &Model, t: &Table) -> Table {
 
 /// Contact forces per group as OpenSim external loads (`<group>_force_v{x,y,z}`,
 /// `<group>_force_p{x,y,z}`, `<group>_torque_{x,y,z}`): the force our contacts applied, at its
-/// centre of pressure, with zero free torque. With [`external_loads_xml`] OpenSim applies it to
-/// the named body.
+/// centre of pressure, with the moment about that point (zero where a trajectory written before
+/// the torque columns existed lacks them). With [`external_loads_xml`] OpenSim applies it to the
+/// named body.
 pub fn external_loads(model: &Model, t: &Table) -> Table {
     let mut labels = vec!["time".to_string()];
     let mut cols = Vec::new();
     for g in &model.contact_groups {
-        for c in ["force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z"] {
+        for c in [
+            "force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z", "torque_x", "torque_y",
+            "torque_z",
+        ] {
             cols.push(t.column(&format!("{g}_{c}")));
         }
         for c in [
@@ -344,9 +348,8 @@ pub fn external_loads(model: &Model, t: &Table) -> Table {
         .iter()
         .map(|r| {
             let mut out = vec![r[0]];
-            for g in cols.chunks(6) {
+            for g in cols.chunks(9) {
                 out.extend(g.iter().map(|c| c.map_or(0.0, |c| r[c])));
-                out.extend([0.0, 0.0, 0.0]);
             }
             out
         })

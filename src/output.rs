@@ -60,7 +60,10 @@ pub fn trajectory_labels(model: &Model) -> Vec<String> {
         }
     }
     for g in &model.contact_groups {
-        for c in ["force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z"] {
+        for c in [
+            "force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z", "torque_x", "torque_y",
+            "torque_z",
+        ] {
             l.push(format!("{g}_{c}"));
         }
     }
@@ -111,6 +114,7 @@ pub fn record_row(state: &SimState, row: &mut Vec<f64>) {
     for c in &state.contacts {
         row.extend(c.force.iter());
         row.extend(c.cop.iter());
+        row.extend(c.torque.iter());
     }
     row.extend(&state.limit_torques);
     row.extend(&state.actuator_torques);

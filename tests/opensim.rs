@@ -9,6 +9,17 @@ use std::process::Command;
 use sts_opt::inspect::inspect;
 use sts_opt::model::Model;
 
+/// Inverse-dynamics tolerance for rotational DoFs (Nm): 1 % of the largest net moment of the rise
+/// (lumbar extension, about 200 Nm). What remains between two exact rigid-body solvers is our
+/// integrator's first order: forces are computed from the state at the start of a 0.5 ms step,
+/// while rapier's joint damping is implicit (end-of-step velocity) and the Euler-angle rates of
+/// the 3-DoF joints change within the step. Measured: at most 0.74 Nm (hip adduction, at
+/// seat-off) and 1.78 N; leaving out the contacts' free moment gives 16 Nm at the hips.
+const ID_TOLERANCE_NM: f64 = 2.0;
+/// Inverse-dynamics tolerance for the pelvis translations (N), 0.7 % of body weight: the
+/// residual forces must vanish as the pelvis has no actuator.
+const ID_TOLERANCE_N: f64 = 5.0;
+
 fn poses(m: &Model) -> Vec<Vec<f64>> {
     let q0 = m.initial_coordinates();
     let set = |pairs: &[(&str, f64)]| {
@@ -129,4 +140,124 @@ fn opensim_agrees_on_mass_lengths_and_moment_arms_of_the_baseline() {
 fn opensim_agrees_on_mass_lengths_and_moment_arms_of_the_prosthesis_model() {
     let report = crosscheck("scenarios/models/prosthesis.ron");
     eprintln!("prosthesis: {report}");
+}
+
+/// OpenSim's inverse dynamics on our simulated rise (the committed baseline, 0–2 s), with our
+/// contact forces as its external loads, against our net joint moments (muscles, ligaments,
+/// trunk actuators, joint damping).
+///
+/// The frames are aligned with our integrator: the forces recorded at step n were computed from
+/// the state of step n − 1 and produced the acceleration (q̇ₙ − q̇ₙ₋₁)/dt, so OpenSim gets the
+/// state of step n − 1, that acceleration, and (at that time) the loads recorded at step n.
+#[test]
+fn opensim_inverse_dynamics_agrees_with_our_net_joint_moments() {
+    use sts_opt::output::Table;
+    let results = common::path("results/baseline");
+    let s = sts_opt::scenario::load_scenario(
+        &results.join("scenario.ron"),
+        &["objective.duration=2.0".to_string()],
+    )
+    .unwrap();
+    let par_path = results.join("best.par");
+    let par =
+        sts_opt::params::ParFile::parse(&std::fs::read_to_string(&par_path).unwrap(), "best.par")
+            .unwrap();
+    let x: Vec<f64> = s
+        .params
+        .params
+        .iter()
+        .map(|p| par.value(&p.name).unwrap())
+        .collect();
+    let m = s.model.clone();
+    let dt = m.time_step;
+    let (score, table) = sts_opt::evaluate::Evaluator::new(s).evaluate_recorded(&x, 1);
+    assert!(score.reason.is_none(), "{:?}", score.reason);
+    let q_cols: Vec<usize> = m
+        .dofs
+        .iter()
+        .map(|d| table.column(&d.name).unwrap())
+        .collect();
+    let u_cols: Vec<usize> = m
+        .dofs
+        .iter()
+        .map(|d| table.column(&format!("{}_speed", d.name)).unwrap())
+        .collect();
+    // Our moments: forces of row n at the pose of row n − 1 (the pose they were computed at).
+    let rows = &table.rows;
+    let shifted = Table {
+        labels: table.labels.clone(),
+        rows: (1..rows.len())
+            .map(|n| {
+                let mut r = rows[n].clone();
+                for &c in &q_cols {
+                    r[c] = rows[n - 1][c];
+                }
+                r
+            })
+            .collect(),
+    };
+    let ours = sts_opt::analysis::net_joint_moments(&m, &shifted).unwrap();
+    let frames: Vec<serde_json::Value> = (1..rows.len())
+        .step_by(10)
+        .map(|n| {
+            let (prev, now) = (&rows[n - 1], &rows[n]);
+            serde_json::json!({
+                "time": prev[0],
+                "q": q_cols.iter().map(|&c| prev[c]).collect::<Vec<_>>(),
+                "u": u_cols.iter().map(|&c| prev[c]).collect::<Vec<_>>(),
+                "udot": u_cols.iter().map(|&c| (now[c] - prev[c]) / dt).collect::<Vec<_>>(),
+                "ours": ours.rows[n - 1][1..].to_vec(),
+            })
+        })
+        .collect();
+    // External loads of row n at the time of row n − 1.
+    let loads = sts_opt::osim::external_loads(&m, &table);
+    let loads = Table {
+        labels: loads.labels,
+        rows: (1..loads.rows.len())
+            .map(|n| {
+                let mut r = loads.rows[n].clone();
+                r[0] = loads.rows[n - 1][0];
+                r
+            })
+            .collect(),
+    };
+    let dir = std::env::temp_dir().join(format!("sts-opt-osim-id-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let osim = dir.join("model.osim");
+    std::fs::write(&osim, sts_opt::osim::model_to_osim(&m)).unwrap();
+    std::fs::write(
+        dir.join("loads.mot"),
+        sts_opt::output::sto_string(&loads, "external_loads", false),
+    )
+    .unwrap();
+    let xml = dir.join("loads.xml");
+    std::fs::write(&xml, sts_opt::osim::external_loads_xml(&m, "loads.mot")).unwrap();
+    let expected = serde_json::json!({
+        "tolerance_rotation_nm": ID_TOLERANCE_NM,
+        "tolerance_translation_n": ID_TOLERANCE_N,
+        "dofs": m.dofs.iter().map(|d| d.name.clone()).collect::<Vec<_>>(),
+        "frames": frames,
+    });
+    let exp = dir.join("frames.json");
+    std::fs::write(&exp, serde_json::to_string(&expected).unwrap()).unwrap();
+    let out = Command::new("python3")
+        .arg(common::path("tests/opensim/inverse_dynamics.py"))
+        .arg(&osim)
+        .arg(&xml)
+        .arg(&exp)
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_ne!(
+        out.status.code(),
+        Some(2),
+        "OpenSim is not installed: {stderr}"
+    );
+    assert!(
+        out.status.success(),
+        "OpenSim's inverse dynamics disagrees with sts-opt:\n{stdout}\n{stderr}"
+    );
+    eprintln!("inverse dynamics: {stdout}");
 }

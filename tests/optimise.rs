@@ -376,6 +376,35 @@ fn objective_terms_on_synthetic_trajectories() {
 }
 
 #[test]
+fn foot_sliding_counts_only_beyond_its_allowance() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let mut o = objective();
+    o.foot_displacement = vec![sts_opt::objective::FootSpec {
+        body: "calcn_r".into(),
+        vertical_weight: 1.0,
+        horizontal_weight: 1.0,
+        horizontal_allowance: 0.01,
+    }];
+    let mut measures = Measures::new(&o, &m).unwrap();
+    let foot = m.body_index("calcn_r").unwrap();
+    let mut s = SimState::new(&m);
+    let start = s.body_poses[foot].translation.vector;
+    // The foot slides sideways at 1 cm/s (3-4-5 split between x and z) for 2 s: it passes the
+    // 1 cm allowance at 1 s, so ∫(0.01 t − 0.01) dt over [1, 2] s = 0.005 m·s, / 2 s = 2.5 mm.
+    for k in 0..=2000 {
+        let t = k as f64 * 1e-3;
+        s.time = t;
+        s.body_poses[foot].translation.vector =
+            start + nalgebra::Vector3::new(0.006 * t, 0.0, 0.008 * t);
+        measures.update(&m, &s, 1e-3);
+    }
+    let score = measures.finish(sts_opt::objective::End::Complete);
+    let sliding = term(&score, "foot_horizontal_calcn_r");
+    assert!((sliding - 0.0025).abs() < 1e-5, "{sliding}");
+    assert_eq!(term(&score, "foot_vertical_calcn_r"), 0.0);
+}
+
+#[test]
 fn basal_metabolic_rate_at_rest() {
     let m = common::model("scenarios/models/baseline.ron");
     let s = SimState::new(&m);

@@ -31,6 +31,10 @@ pub struct ContactOutput {
     pub force: Vector3<f64>,
     /// Centre of pressure in m: contact points weighted by normal force (zero when unloaded).
     pub cop: Vector3<f64>,
+    /// Moment (Nm, world frame) of the contact forces about the centre of pressure: with `force`
+    /// applied at `cop` it reproduces the contacts' resultant exactly (for feet on the ground,
+    /// the free moment about the vertical from friction).
+    pub torque: Vector3<f64>,
 }
 
 /// Everything observable about the simulation at one instant (SI units, rad).
@@ -359,6 +363,7 @@ impl Simulation {
                     g.force += f;
                     let fn_ = f.dot(&pen.normal).max(0.0);
                     g.cop += pen.point * fn_;
+                    g.torque += pen.point.cross(&f);
                     self.contact_weights[c.group] += fn_;
                     if apply {
                         let rb = &mut self.world.bodies[self.world.handles[c.body]];
@@ -371,6 +376,7 @@ impl Simulation {
         }
         for (g, &w) in self.state.contacts.iter_mut().zip(&self.contact_weights) {
             g.cop = if w > 0.0 { g.cop / w } else { Vector3::zeros() };
+            g.torque -= g.cop.cross(&g.force);
         }
     }
 
