@@ -419,8 +419,10 @@ impl Measures {
     }
 
     /// The score. After a fall the lost part of the task window counts at the full task penalty
-    /// (pelvis on the ground) and the fall term adds the fraction of time lost; after giving up,
-    /// the lost part counts at the task penalty of the last state.
+    /// (pelvis on the ground); after giving up, at the task penalty of the last state. Both pay
+    /// the fall term for the fraction of time lost: a candidate that will not stand must not
+    /// escape the terms it would have accumulated standing (sliding, standing height) by being
+    /// stopped early.
     pub fn finish(self, end: End) -> Score {
         let s = &self.spec;
         let duration = s.duration;
@@ -492,7 +494,7 @@ impl Measures {
         }
         push(
             "fall",
-            if matches!(end, End::Fell(_)) {
+            if end != End::Complete {
                 lost / duration
             } else {
                 0.0

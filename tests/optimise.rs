@@ -365,14 +365,15 @@ fn objective_terms_on_synthetic_trajectories() {
         "{}",
         term(&fell, "task")
     );
-    // Given up at 1 s with the pelvis at 0.5 m: the window counts at 0.38 m below, no fall term.
+    // Given up at 1 s with the pelvis at 0.5 m: the window counts at 0.38 m below, and the lost
+    // half of the duration pays the fall term as a fall would.
     let gave_up = measures.finish(sts_opt::objective::End::GaveUp("hopeless".into()));
     assert!(
         (term(&gave_up, "task") - 0.38).abs() < 1e-9,
         "{}",
         term(&gave_up, "task")
     );
-    assert_eq!(term(&gave_up, "fall"), 0.0);
+    assert!((term(&gave_up, "fall") - 0.5).abs() < 1e-12);
 }
 
 #[test]
