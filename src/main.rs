@@ -99,6 +99,9 @@ enum Command {
         /// New generation limit per member and round (to extend a finished run).
         #[arg(long)]
         generations: Option<u64>,
+        /// Worker threads (0: all cores) instead of the run's setting; results do not depend on it.
+        #[arg(long)]
+        threads: Option<usize>,
         /// JSON-lines events on stdout.
         #[arg(long)]
         json: bool,
@@ -706,9 +709,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Resume {
             run_dir,
             generations,
+            threads,
             json,
         } => {
-            let s = load_scenario(&run_dir.join("scenario.ron"), &[])
+            let mut s = load_scenario(&run_dir.join("scenario.ron"), &[])
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             let mut cp = read_checkpoint(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
             if cp.scenario_hash != s.hash {
@@ -718,6 +722,9 @@ fn run(cli: Cli) -> Result<()> {
                     s.hash,
                     cp.scenario_hash
                 );
+            }
+            if let Some(t) = threads {
+                s.spec.optimizer.threads = t;
             }
             if let Some(g) = generations {
                 cp.generation_limit = g;

@@ -224,7 +224,14 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     let _reader = wait_generations(&mut killed, 3);
     killed.kill().unwrap(); // SIGKILL
     killed.wait().unwrap();
-    let out = sts_opt(&["resume", dir("killed").to_str().unwrap(), "--json"]);
+    // Resumed on one thread: the thread count does not change results.
+    let out = sts_opt(&[
+        "resume",
+        dir("killed").to_str().unwrap(),
+        "--threads",
+        "1",
+        "--json",
+    ]);
     assert!(
         out.status.success(),
         "{}",
