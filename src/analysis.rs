@@ -1,10 +1,12 @@
 //! Analysis of a simulated rise (thesis §II-F, methods §7), from a trajectory table: events
 //! (seat-off, end of motion), phase ratio, degrees of asymmetry, knee quasi-stiffness, peaks,
-//! joint ranges and net joint moments. Every function reads data; none reaches into the optimiser.
+//! joint ranges, net joint moments and the stiffness and damping of passive (prosthetic) joints.
+//! Every function reads data; none reaches into the optimiser.
 
 use crate::model::kinematics::moment_arm;
 use crate::model::{JointKind, Model};
 use crate::output::Table;
+use serde::{Deserialize, Serialize};
 
 /// A column of a table, or an error naming it.
 pub fn column(t: &Table, label: &str) -> Result<Vec<f64>, String> {
@@ -154,4 +156,48 @@ pub fn net_joint_moments(model: &Model, t: &Table) -> Result<Table, String> {
         rows.push(out);
     }
     Ok(Table { labels, rows })
+}
+
+/// Stiffness and damping of a passive joint as recovered from a trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PassiveJointFit {
+    /// DoF the joint acts on.
+    pub dof: String,
+    /// Stiffness k (Nm/rad).
+    pub stiffness: f64,
+    /// Damping c (Nm·s/rad).
+    pub damping: f64,
+}
+
+/// Least-squares fit of τ = −k (q − q₀) − c q̇ to each passive joint's recorded torque
+/// (`<dof>.passive_torque`; rest angle q₀ from the model): the stiffness and damping the
+/// trajectory was simulated with, read back from the motion rather than from a parameter file.
+/// A joint that did not move enough to separate k from c is left out.
+pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFit>, String> {
+    let mut fits = Vec::new();
+    for pj in &model.passive_joints {
+        let name = &model.dofs[pj.dof].name;
+        let tau = column(t, &format!("{name}.passive_torque"))?;
+        let q = column(t, name)?;
+        let qd = column(t, &format!("{name}_speed"))?;
+        let (mut aa, mut ab, mut bb, mut at, mut bt) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for i in 0..tau.len() {
+            let (a, b) = (-(q[i] - pj.rest_angle), -qd[i]);
+            aa += a * a;
+            ab += a * b;
+            bb += b * b;
+            at += a * tau[i];
+            bt += b * tau[i];
+        }
+        let det = aa * bb - ab * ab;
+        if det <= 1e-9 * aa * bb || det == 0.0 {
+            continue;
+        }
+        fits.push(PassiveJointFit {
+            dof: name.clone(),
+            stiffness: (at * bb - bt * ab) / det,
+            damping: (bt * aa - at * ab) / det,
+        });
+    }
+    Ok(fits)
 }

@@ -52,6 +52,9 @@ pub struct Analysis {
     pub peak_muscle_forces: BTreeMap<String, f64>,
     /// Range (min, max) of every DoF: degrees for rotations, m for translations.
     pub ranges: BTreeMap<String, (f64, f64)>,
+    /// Stiffness and damping of the passive (prosthetic) joints, fitted to their recorded torque.
+    #[serde(default)]
+    pub passive_joints: Vec<PassiveJointFit>,
 }
 
 fn idx_all(n: usize) -> Vec<usize> {
@@ -148,6 +151,7 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
         peak_moments,
         peak_muscle_forces,
         ranges,
+        passive_joints: passive_joint_fits(model, t)?,
     };
     Ok((a, moments))
 }
@@ -538,6 +542,31 @@ fn markdown(
         );
         for t in &score.terms {
             let _ = writeln!(s, "| {} | {:.6} | {:.6} |", t.name, t.value, t.weighted);
+        }
+    }
+    if prosthesis {
+        let _ = writeln!(
+            s,
+            "\n## Prosthesis\n\nStiffness and damping fitted to the recorded passive joint torque \
+             (τ = −k (q − q₀) − c q̇).\n\n| joint | stiffness (Nm/deg) | (Nm/rad) | damping (Nm·s/deg) \
+             | (Nm·s/rad) | thesis PM (Nm/deg, Nm·s/deg) |\n|---|---|---|---|---|---|"
+        );
+        for f in &a.passive_joints {
+            let thesis = match f.dof.as_str() {
+                "knee_angle_l" => "0.1432, 0.0246",
+                "ankle_angle_l" => "0.1968, 0.1350",
+                _ => "—",
+            };
+            let per_deg = std::f64::consts::PI / 180.0;
+            let _ = writeln!(
+                s,
+                "| {} | {:.4} | {:.3} | {:.4} | {:.3} | {thesis} |",
+                f.dof,
+                f.stiffness * per_deg,
+                f.stiffness,
+                f.damping * per_deg,
+                f.damping
+            );
         }
     }
     let _ = writeln!(s, "\n## Comparison\n");

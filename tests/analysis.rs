@@ -173,3 +173,31 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
             .fold(f64::NEG_INFINITY, f64::max)
     );
 }
+
+#[test]
+fn passive_joint_stiffness_and_damping_are_recovered_from_the_recorded_torque() {
+    let m = common::model("scenarios/models/prosthesis.ron");
+    let (k, c) = (8.2, 1.4); // Nm/rad, Nm·s/rad
+    let t = times(500, 0.01);
+    let mut labels = vec!["time".to_string()];
+    for d in ["knee_angle_l", "ankle_angle_l"] {
+        labels.extend([
+            d.to_string(),
+            format!("{d}_speed"),
+            format!("{d}.passive_torque"),
+        ]);
+    }
+    let rows = t
+        .iter()
+        .map(|&t| {
+            let (q, qd) = (-0.8 + 0.6 * (3.0 * t).sin(), 1.8 * (3.0 * t).cos());
+            // The knee moves; the ankle is held still, so its k and c cannot be told apart.
+            vec![t, q, qd, -k * q - c * qd, 0.1, 0.0, -k * 0.1]
+        })
+        .collect();
+    let fits = passive_joint_fits(&m, &Table { labels, rows }).unwrap();
+    assert_eq!(fits.len(), 1, "{fits:?}");
+    assert_eq!(fits[0].dof, "knee_angle_l");
+    assert!((fits[0].stiffness - k).abs() < 1e-9, "{fits:?}");
+    assert!((fits[0].damping - c).abs() < 1e-9, "{fits:?}");
+}
