@@ -145,6 +145,23 @@ pub struct ObjectiveSpec {
     /// Foot displacement terms (the thesis's prosthetic-foot measure; also used against sliding).
     #[serde(default)]
     pub foot_displacement: Vec<FootSpec>,
+    /// Load left on the seat (a search aid, not a thesis term): rewards unloading the chair
+    /// before a candidate can lift off, where the task term is still flat.
+    #[serde(default)]
+    pub seat_load: Option<SeatLoadSpec>,
+}
+
+/// The seat-load term: mean vertical force of a contact group as a fraction of body weight from
+/// `start_time` to the end; after an early end the rest counts at the last load.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SeatLoadSpec {
+    /// Contact group of the seat (`seat`).
+    pub group: String,
+    /// Start of the window (s).
+    pub start_time: f64,
+    /// Weight (per body weight).
+    pub weight: f64,
 }
 
 /// One term of a score.
@@ -189,6 +206,7 @@ pub struct Measures {
     task_dof: usize,
     ranges: Vec<Range>,
     feet: Vec<Foot>,
+    seat: Option<SeatLoad>,
     muscle_mass: Vec<f64>,
     body_mass: f64,
     task_sum: f64,
@@ -200,6 +218,15 @@ pub struct Measures {
     steps: f64,
     last_task_penalty: f64,
     current_task_penalty: f64,
+}
+
+/// A resolved seat-load term and its accumulators.
+#[derive(Debug, Clone)]
+struct SeatLoad {
+    group: usize,
+    body_weight: f64,
+    sum: f64,
+    last: f64,
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -319,6 +346,27 @@ impl Measures {
                 })
             })
             .collect::<Result<Vec<_>, ObjectiveError>>()?;
+        let seat = spec
+            .seat_load
+            .as_ref()
+            .map(|sl| {
+                Ok(SeatLoad {
+                    group: model
+                        .contact_groups
+                        .iter()
+                        .position(|g| *g == sl.group)
+                        .ok_or_else(|| {
+                            ObjectiveError(format!(
+                                "seat_load: unknown contact group `{}`",
+                                sl.group
+                            ))
+                        })?,
+                    body_weight: model.weight(),
+                    sum: 0.0,
+                    last: 0.0,
+                })
+            })
+            .transpose()?;
         let md = &model.muscle_dynamics;
         let muscle_mass = model
             .muscles
@@ -334,6 +382,7 @@ impl Measures {
             task_dof,
             ranges,
             feet,
+            seat,
             muscle_mass,
             body_mass: model.total_mass(),
             task_sum: 0.0,
@@ -396,6 +445,12 @@ impl Measures {
             / n
             * dt;
         self.trunk += state.actuator_torques.iter().map(|t| t * t).sum::<f64>() * dt;
+        if let (Some(seat), Some(spec)) = (&mut self.seat, &self.spec.seat_load) {
+            seat.last = state.contacts[seat.group].force.y.max(0.0) / seat.body_weight;
+            if t >= spec.start_time {
+                seat.sum += seat.last * dt;
+            }
+        }
         for f in &mut self.feet {
             let p = state.body_poses[f.body].translation.vector;
             let (x0, y0, z0) = *f.start.get_or_insert((p.x, p.y, p.z));
@@ -490,6 +545,15 @@ impl Measures {
                 &format!("foot_horizontal_{}", f.name),
                 f.horizontal / duration,
                 f.horizontal_weight,
+            );
+        }
+        if let (Some(seat), Some(spec)) = (&self.seat, &s.seat_load) {
+            let window = (duration - spec.start_time).max(dt);
+            let lost = (duration - self.time.max(spec.start_time)).max(0.0);
+            push(
+                "seat_load",
+                (seat.sum + seat.last * lost) / window,
+                spec.weight,
             );
         }
         push(

@@ -406,6 +406,51 @@ fn foot_sliding_counts_only_beyond_its_allowance() {
 }
 
 #[test]
+fn the_seat_load_term_is_the_mean_load_left_on_the_chair() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let mut o = objective();
+    o.seat_load = Some(sts_opt::objective::SeatLoadSpec {
+        group: "seat".into(),
+        start_time: 0.5,
+        weight: 1.0,
+    });
+    let seat = m.contact_groups.iter().position(|g| g == "seat").unwrap();
+    let run = |until: f64| {
+        let mut measures = Measures::new(&o, &m).unwrap();
+        let mut s = SimState::new(&m);
+        for k in 1..=(until * 1000.0).round() as usize {
+            s.time = k as f64 * 1e-3;
+            // Half the body weight on the seat until 1 s, then none.
+            s.contacts[seat].force.y = if s.time <= 1.0 { 0.5 * m.weight() } else { 0.0 };
+            measures.update(&m, &s, 1e-3);
+        }
+        measures
+    };
+    // Window 0.5-2 s: 0.5 BW for 0.5 s of 1.5 s.
+    let complete = run(2.0).finish(sts_opt::objective::End::Complete);
+    let v = term(&complete, "seat_load");
+    assert!((v - 0.5 * 0.5 / 1.5).abs() < 2e-3, "{v}");
+    // Given up at 1 s while still half on the seat: the rest counts at that load.
+    let gave_up = run(1.0).finish(sts_opt::objective::End::GaveUp("hopeless".into()));
+    let v = term(&gave_up, "seat_load");
+    assert!((v - 0.5).abs() < 2e-3, "{v}");
+    assert!(
+        sts_opt::objective::Measures::new(
+            &sts_opt::objective::ObjectiveSpec {
+                seat_load: Some(sts_opt::objective::SeatLoadSpec {
+                    group: "sofa".into(),
+                    start_time: 0.0,
+                    weight: 1.0
+                }),
+                ..o.clone()
+            },
+            &m
+        )
+        .is_err()
+    );
+}
+
+#[test]
 fn basal_metabolic_rate_at_rest() {
     let m = common::model("scenarios/models/baseline.ron");
     let s = SimState::new(&m);
