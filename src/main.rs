@@ -656,8 +656,11 @@ fn optimise(
                 [ev.scenario().model.passive_joints[pb.passive_joint].dof]
                 .name;
             let deg_to_rad = sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+            let thesis = sts_opt::report::thesis_prosthesis(dof).map_or(String::new(), |(k, c)| {
+                format!("; thesis {k:.4} Nm/deg, {c:.4} Nm·s/deg")
+            });
             println!(
-                "  {dof}: stiffness {:.4} Nm/deg ({:.3} Nm/rad), damping {:.4} Nm·s/deg ({:.3} Nm·s/rad)",
+                "  {dof}: stiffness {:.4} Nm/deg ({:.3} Nm/rad), damping {:.4} Nm·s/deg ({:.3} Nm·s/rad){thesis}",
                 b.x[*k],
                 b.x[*k] * deg_to_rad,
                 b.x[*c],

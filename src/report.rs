@@ -552,11 +552,8 @@ fn markdown(
              | (Nm·s/rad) | thesis PM (Nm/deg, Nm·s/deg) |\n|---|---|---|---|---|---|"
         );
         for f in &a.passive_joints {
-            let thesis = match f.dof.as_str() {
-                "knee_angle_l" => "0.1432, 0.0246",
-                "ankle_angle_l" => "0.1968, 0.1350",
-                _ => "—",
-            };
+            let thesis = thesis_prosthesis(&f.dof)
+                .map_or("—".to_string(), |(k, c)| format!("{k:.4}, {c:.4}"));
             let per_deg = std::f64::consts::PI / 180.0;
             let _ = writeln!(
                 s,
@@ -654,6 +651,15 @@ fn markdown(
         let _ = writeln!(s, "![{p}]({p})");
     }
     s
+}
+
+/// The thesis's optimised prosthesis values for a DoF: stiffness (Nm/deg), damping (Nm·s/deg).
+pub fn thesis_prosthesis(dof: &str) -> Option<(f64, f64)> {
+    match dof {
+        "knee_angle_l" => Some((0.1432, 0.0246)),
+        "ankle_angle_l" => Some((0.1968, 0.1350)),
+        _ => None,
+    }
 }
 
 fn row(s: &mut String, name: &str, this: f64, base: f64, unit: &str) {
