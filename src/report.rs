@@ -663,10 +663,23 @@ pub fn thesis_prosthesis(dof: &str) -> Option<(f64, f64)> {
 }
 
 fn row(s: &mut String, name: &str, this: f64, base: f64, unit: &str) {
+    let value = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.2} {unit}")
+        } else {
+            "not reached".to_string()
+        }
+    };
+    let difference = if this.is_finite() && base.is_finite() {
+        format!("{:+.2} {unit}", this - base)
+    } else {
+        "—".to_string()
+    };
     let _ = writeln!(
         s,
-        "| {name} | {this:.2} {unit} | {base:.2} {unit} | {:+.2} {unit} |",
-        this - base
+        "| {name} | {} | {} | {difference} |",
+        value(this),
+        value(base)
     );
 }
 

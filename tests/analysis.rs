@@ -151,18 +151,16 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
         a.grf_doa
     )));
     let (a2, _) = analyse(&m, &t).unwrap();
-    // Against itself, every compensation difference is zero.
+    // Against itself, every compensation difference is zero (or `—` for an event not reached).
     let table = sts_opt::report::compensation(&a2, &a2);
+    assert!(!table.contains("NaN"), "{table}");
     assert!(table.contains("| DoA peak knee moment |"));
     for line in table
         .lines()
         .filter(|l| l.starts_with("| ") && !l.starts_with("| quantity"))
     {
         let last = line.trim_end_matches(" |").rsplit("| ").next().unwrap();
-        assert!(
-            last.starts_with("+0.00") || last.starts_with("NaN"),
-            "{line}"
-        );
+        assert!(last.starts_with("+0.00") || last.starts_with("—"), "{line}");
     }
     assert_eq!(
         a2.peak_muscle_forces["vasti_r"],

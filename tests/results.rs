@@ -1,14 +1,13 @@
-//! The committed baseline result reproduces: `eval results/baseline/best.par` gives the committed
-//! score bit-exactly.
+//! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
+//! bit-exactly, for the baseline and for the prosthesis model.
 
 mod common;
 
-#[test]
-fn eval_of_the_committed_baseline_reproduces_its_score() {
-    let dir = common::path("results/baseline");
+fn eval_reproduces(name: &str) {
+    let dir = common::path(&format!("results/{name}"));
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"))
         .args(["eval", dir.join("best.par").to_str().unwrap(), "--out"])
-        .arg(std::env::temp_dir().join(format!("sts-opt-results-{}", std::process::id())))
+        .arg(std::env::temp_dir().join(format!("sts-opt-results-{name}-{}", std::process::id())))
         .output()
         .unwrap();
     assert!(
@@ -25,4 +24,14 @@ fn eval_of_the_committed_baseline_reproduces_its_score() {
         "eval printed `{}`, committed {total:?}",
         printed.lines().next().unwrap_or("")
     );
+}
+
+#[test]
+fn eval_of_the_committed_baseline_reproduces_its_score() {
+    eval_reproduces("baseline");
+}
+
+#[test]
+fn eval_of_the_committed_prosthesis_result_reproduces_its_score() {
+    eval_reproduces("prosthesis");
 }
