@@ -190,7 +190,7 @@ pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFi
             bt += b * tau[i];
         }
         let det = aa * bb - ab * ab;
-        if det <= 1e-9 * aa * bb || det == 0.0 {
+        if det <= 1e-9 * aa * bb {
             continue;
         }
         fits.push(PassiveJointFit {

@@ -331,14 +331,7 @@ fn scenario_and_values(
     let text = std::fs::read_to_string(&par_path)
         .with_context(|| format!("cannot read {}", par_path.display()))?;
     let par = ParFile::parse(&text, &par_path.display().to_string())?;
-    let mut x = s.params.means();
-    let mut missing = Vec::new();
-    for (i, p) in s.params.params.iter().enumerate() {
-        match par.value(&p.name) {
-            Some(v) => x[i] = v,
-            None => missing.push(p.name.clone()),
-        }
-    }
+    let (x, missing) = s.params.values_from(&par);
     let unknown: Vec<&str> = par
         .entries
         .iter()

@@ -328,10 +328,7 @@ pub fn external_loads(model: &Model, t: &Table) -> Table {
     let mut labels = vec!["time".to_string()];
     let mut cols = Vec::new();
     for g in &model.contact_groups {
-        for c in [
-            "force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z", "torque_x", "torque_y",
-            "torque_z",
-        ] {
+        for c in crate::output::CONTACT_COLUMNS {
             cols.push(t.column(&format!("{g}_{c}")));
         }
         for c in [
@@ -348,7 +345,7 @@ pub fn external_loads(model: &Model, t: &Table) -> Table {
         .iter()
         .map(|r| {
             let mut out = vec![r[0]];
-            for g in cols.chunks(9) {
+            for g in cols.chunks(crate::output::CONTACT_COLUMNS.len()) {
                 out.extend(g.iter().map(|c| c.map_or(0.0, |c| r[c])));
             }
             out

@@ -29,6 +29,12 @@ impl Table {
     }
 }
 
+/// Columns recorded per contact group, `<group>_<column>`: force (N), centre of pressure (m) and
+/// moment about it (Nm), in the order [`record_row`] writes them.
+pub const CONTACT_COLUMNS: [&str; 9] = [
+    "force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z", "torque_x", "torque_y", "torque_z",
+];
+
 /// Column labels of a trajectory of `model`, in the order [`record_row`] writes them:
 /// time, DoF values (rad, m), DoF speeds, centre of mass, body COM positions and orientations,
 /// per-muscle state, contact forces and centres of pressure, limit, actuator and passive torques.
@@ -60,10 +66,7 @@ pub fn trajectory_labels(model: &Model) -> Vec<String> {
         }
     }
     for g in &model.contact_groups {
-        for c in [
-            "force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z", "torque_x", "torque_y",
-            "torque_z",
-        ] {
+        for c in CONTACT_COLUMNS {
             l.push(format!("{g}_{c}"));
         }
     }

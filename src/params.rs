@@ -131,6 +131,23 @@ impl ParameterSpace {
         self.params.iter().map(|p| p.mean).collect()
     }
 
+    /// The parameter vector a `.par` file describes: each parameter's value by exact name, its
+    /// initial mean where the file lacks it. Also returns the names it lacked.
+    pub fn values_from(&self, file: &ParFile) -> (Vec<f64>, Vec<String>) {
+        let mut missing = Vec::new();
+        let x = self
+            .params
+            .iter()
+            .map(|p| {
+                file.value(&p.name).unwrap_or_else(|| {
+                    missing.push(p.name.clone());
+                    p.mean
+                })
+            })
+            .collect();
+        (x, missing)
+    }
+
     /// Initial standard deviations.
     pub fn stds(&self) -> Vec<f64> {
         self.params.iter().map(|p| p.std).collect()

@@ -554,14 +554,14 @@ fn markdown(
         for f in &a.passive_joints {
             let thesis = thesis_prosthesis(&f.dof)
                 .map_or("—".to_string(), |(k, c)| format!("{k:.4}, {c:.4}"));
-            let per_deg = std::f64::consts::PI / 180.0;
+            let per_deg_to_per_rad = crate::evaluate::PER_DEG_TO_PER_RAD;
             let _ = writeln!(
                 s,
                 "| {} | {:.4} | {:.3} | {:.4} | {:.3} | {thesis} |",
                 f.dof,
-                f.stiffness * per_deg,
+                f.stiffness / per_deg_to_per_rad,
                 f.stiffness,
-                f.damping * per_deg,
+                f.damping / per_deg_to_per_rad,
                 f.damping
             );
         }

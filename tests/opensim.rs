@@ -20,6 +20,28 @@ const ID_TOLERANCE_NM: f64 = 2.0;
 /// residual forces must vanish as the pelvis has no actuator.
 const ID_TOLERANCE_N: f64 = 5.0;
 
+/// Runs `tests/opensim/<script>` with `args`; fails loudly when OpenSim is missing (exit 2) or
+/// disagrees (any other failure). Returns stdout and stderr.
+fn run_opensim_script(script: &str, args: &[&std::path::Path]) -> (String, String) {
+    let out = Command::new("python3")
+        .arg(common::path(&format!("tests/opensim/{script}")))
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_ne!(
+        out.status.code(),
+        Some(2),
+        "OpenSim is not installed: {stderr}"
+    );
+    assert!(
+        out.status.success(),
+        "OpenSim ({script}) disagrees with sts-opt:\n{stdout}\n{stderr}"
+    );
+    (stdout, stderr)
+}
+
 fn poses(m: &Model) -> Vec<Vec<f64>> {
     let q0 = m.initial_coordinates();
     let set = |pairs: &[(&str, f64)]| {
@@ -104,23 +126,7 @@ fn crosscheck(model_file: &str) -> String {
     });
     let exp = dir.join("expected.json");
     std::fs::write(&exp, serde_json::to_string(&expected).unwrap()).unwrap();
-    let out = Command::new("python3")
-        .arg(common::path("tests/opensim/crosscheck.py"))
-        .arg(&osim)
-        .arg(&exp)
-        .output()
-        .expect("python3 runs");
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_ne!(
-        out.status.code(),
-        Some(2),
-        "OpenSim is not installed: {stderr}"
-    );
-    assert!(
-        out.status.success(),
-        "OpenSim disagrees with sts-opt:\n{stdout}\n{stderr}"
-    );
+    let (stdout, stderr) = run_opensim_script("crosscheck.py", &[&osim, &exp]);
     for line in stdout.lines().chain(stderr.lines()) {
         assert!(
             !line.contains("[warning]") && !line.contains("[error]"),
@@ -162,12 +168,8 @@ fn opensim_inverse_dynamics_agrees_with_our_net_joint_moments() {
     let par =
         sts_opt::params::ParFile::parse(&std::fs::read_to_string(&par_path).unwrap(), "best.par")
             .unwrap();
-    let x: Vec<f64> = s
-        .params
-        .params
-        .iter()
-        .map(|p| par.value(&p.name).unwrap())
-        .collect();
+    let (x, missing) = s.params.values_from(&par);
+    assert!(missing.is_empty(), "{missing:?}");
     let m = s.model.clone();
     let dt = m.time_step;
     let (score, table) = sts_opt::evaluate::Evaluator::new(s).evaluate_recorded(&x, 1);
@@ -241,23 +243,6 @@ fn opensim_inverse_dynamics_agrees_with_our_net_joint_moments() {
     });
     let exp = dir.join("frames.json");
     std::fs::write(&exp, serde_json::to_string(&expected).unwrap()).unwrap();
-    let out = Command::new("python3")
-        .arg(common::path("tests/opensim/inverse_dynamics.py"))
-        .arg(&osim)
-        .arg(&xml)
-        .arg(&exp)
-        .output()
-        .expect("python3 runs");
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_ne!(
-        out.status.code(),
-        Some(2),
-        "OpenSim is not installed: {stderr}"
-    );
-    assert!(
-        out.status.success(),
-        "OpenSim's inverse dynamics disagrees with sts-opt:\n{stdout}\n{stderr}"
-    );
+    let (stdout, _) = run_opensim_script("inverse_dynamics.py", &[&osim, &xml, &exp]);
     eprintln!("inverse dynamics: {stdout}");
 }

@@ -554,12 +554,8 @@ fn eval_reproduces_the_best_score_exactly() {
         "best.par",
     )
     .unwrap();
-    let x: Vec<f64> = s
-        .params
-        .params
-        .iter()
-        .map(|p| par.value(&p.name).unwrap())
-        .collect();
+    let (x, missing) = s.params.values_from(&par);
+    assert!(missing.is_empty(), "{missing:?}");
     let score = Evaluator::new(s).evaluate(&x);
     assert_eq!(score.total.to_bits(), best.score.total.to_bits());
     assert_eq!(score, best.score);
