@@ -14,6 +14,9 @@ pub struct Evaluator {
     initial_com_height: f64,
 }
 
+/// Simulated time (s) between two checks of a candidate's score bound against its cutoff.
+pub const CUT_CHECK_INTERVAL: f64 = 0.01;
+
 /// Nm/deg → Nm/rad (and Nm·s/deg → Nm·s/rad).
 pub const PER_DEG_TO_PER_RAD: f64 = 180.0 / std::f64::consts::PI;
 
@@ -36,7 +39,14 @@ impl Evaluator {
 
     /// Score of the parameter vector `x`.
     pub fn evaluate(&self, x: &[f64]) -> Score {
-        self.run(x, None)
+        self.run(x, None, None)
+    }
+
+    /// Score of `x`, or, as soon as its score's lower bound ([`Measures::lower_bound`], checked
+    /// every [`CUT_CHECK_INTERVAL`] s) exceeds `cutoff`, that bound with the reason `cut at …`.
+    /// A cut candidate's score is therefore above the cutoff and never above its full score.
+    pub fn evaluate_with_cutoff(&self, x: &[f64], cutoff: f64) -> Score {
+        self.run(x, None, Some(cutoff))
     }
 
     /// Score and trajectory (a frame every `interval` steps) of `x`.
@@ -45,17 +55,23 @@ impl Evaluator {
             labels: trajectory_labels(&self.scenario.model),
             rows: Vec::new(),
         };
-        let score = self.run(x, Some((&mut table, interval.max(1))));
+        let score = self.run(x, Some((&mut table, interval.max(1))), None);
         (score, table)
     }
 
-    fn run(&self, x: &[f64], mut recording: Option<(&mut Table, u64)>) -> Score {
+    fn run(
+        &self,
+        x: &[f64],
+        mut recording: Option<(&mut Table, u64)>,
+        cutoff: Option<f64>,
+    ) -> Score {
         let s = &self.scenario;
         let failure = |reason: String, time: f64| Score {
             total: s.spec.objective.failure_score,
             terms: Vec::new(),
             simulated_time: time,
             reason: Some(reason),
+            friction_reversals: 0,
         };
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
             return failure(
@@ -84,6 +100,7 @@ impl Evaluator {
         }
         let dt = model.time_step;
         let steps = (s.spec.objective.duration / dt).round() as u64;
+        let check_every = (CUT_CHECK_INTERVAL / dt).round().max(1.0) as u64;
         let mut end = End::Complete;
         for k in 1..=steps {
             if let Err(e) = sim.step(&mut controller) {
@@ -100,6 +117,15 @@ impl Evaluator {
                 end = End::GaveUp(format!(
                     "given up at t = {t:.3} s (pelvis still below the give-up height)"
                 ));
+            } else if let Some(c) = cutoff
+                && k % check_every == 0
+            {
+                let bound = measures.lower_bound();
+                if bound > c {
+                    end = End::Cut(format!(
+                        "cut at t = {t:.3} s: score at least {bound:.4}, above the cutoff {c:.4}"
+                    ));
+                }
             }
             if let Some((table, interval)) = recording.as_mut()
                 && (k % *interval == 0 || k == steps || end != End::Complete)
@@ -111,7 +137,8 @@ impl Evaluator {
                 break;
             }
         }
-        let score = measures.finish(end);
+        let mut score = measures.finish(end);
+        score.friction_reversals = sim.friction_reversals();
         if !score.total.is_finite() {
             return failure(
                 format!("non-finite score ({})", score.total),

@@ -945,6 +945,12 @@ fn run(cli: Cli) -> Result<()> {
             for t in &score.terms {
                 println!("  {:<20} {:>14.6} -> {:.6}", t.name, t.value, t.weighted);
             }
+            println!(
+                "  friction reversals {} (a friction force > {} N flipping direction between two steps; \
+                 many mean chatter: use a smaller time step)",
+                score.friction_reversals,
+                sts_opt::sim::REVERSAL_FORCE_THRESHOLD
+            );
         }
         Command::Inspect { model, pose, json } => {
             let m = load(&model)?;

@@ -117,6 +117,9 @@ pub enum End {
     Fell(String),
     /// It was given up as hopeless; the reason says when.
     GaveUp(String),
+    /// It was stopped because its score could no longer beat a cutoff
+    /// ([`Measures::lower_bound`]); the reason says when.
+    Cut(String),
 }
 
 /// The whole objective as written in a scenario.
@@ -186,6 +189,10 @@ pub struct Score {
     pub simulated_time: f64,
     /// Why the simulation ended early, if it did (fall or failure).
     pub reason: Option<String>,
+    /// Friction-force reversals between consecutive steps ([`crate::sim::Simulation::friction_reversals`]):
+    /// a numerical-health figure, not a term; a rise whose feet chatter is not to be trusted.
+    #[serde(default)]
+    pub friction_reversals: u64,
 }
 
 /// A resolved range term.
@@ -459,6 +466,73 @@ impl Measures {
         }
     }
 
+    /// A lower bound of the final score, from the state so far: every term's accumulated penalty
+    /// divided by the most samples (or seconds) it can still be averaged over. Penalties are never
+    /// negative, so whatever happens next (standing, falling, being given up) the score can only
+    /// be at least this. Allocation-free; used to stop candidates that cannot beat a cutoff.
+    pub fn lower_bound(&self) -> f64 {
+        let mut total = 0.0;
+        self.visit_bounds(|_, value, weight| total += value * weight);
+        total
+    }
+
+    /// Calls `f(name, lower bound of the term's value, weight)` for every term (see
+    /// [`Self::lower_bound`]).
+    fn visit_bounds(&self, mut f: impl FnMut(std::fmt::Arguments, f64, f64)) {
+        let s = &self.spec;
+        let duration = s.duration;
+        let dt = if self.steps > 0.0 {
+            self.time / self.steps
+        } else {
+            return;
+        };
+        // At most this many samples fall in [start, duration] (one spare for rounding).
+        let samples_after = |start: f64| ((duration - start.max(0.0)) / dt).ceil() + 1.0;
+        f(
+            format_args!("task"),
+            self.task_sum / samples_after(s.task.start_time),
+            s.task.weight,
+        );
+        let per_body = duration * self.body_mass;
+        f(
+            format_args!("metabolic"),
+            self.metabolic / per_body,
+            s.energy.metabolic_weight,
+        );
+        f(
+            format_args!("cubed_activation"),
+            self.cubed / duration,
+            s.energy.cubed_activation_weight,
+        );
+        f(
+            format_args!("trunk_torque"),
+            self.trunk / duration,
+            s.energy.trunk_torque_weight,
+        );
+        for r in &self.ranges {
+            let mean = r.sum / samples_after(r.spec.start_time);
+            let value = if mean < r.spec.threshold { 0.0 } else { mean };
+            f(format_args!("{}", r.spec.name), value, r.spec.weight);
+        }
+        for foot in &self.feet {
+            f(
+                format_args!("foot_vertical_{}", foot.name),
+                foot.vertical / duration,
+                foot.vertical_weight,
+            );
+            f(
+                format_args!("foot_horizontal_{}", foot.name),
+                foot.horizontal / duration,
+                foot.horizontal_weight,
+            );
+        }
+        if let (Some(seat), Some(spec)) = (&self.seat, &s.seat_load) {
+            let window = (duration - spec.start_time).max(dt);
+            f(format_args!("seat_load"), seat.sum / window, spec.weight);
+        }
+        f(format_args!("fall"), 0.0, s.fall_weight);
+    }
+
     /// Whether the candidate should be given up: at or after the give-up time with the task DoF
     /// still below the give-up minimum.
     pub fn hopeless(&self, state: &SimState) -> bool {
@@ -479,6 +553,23 @@ impl Measures {
     /// escape the terms it would have accumulated standing (sliding, standing height) by being
     /// stopped early.
     pub fn finish(self, end: End) -> Score {
+        if let End::Cut(reason) = end {
+            let mut terms = Vec::new();
+            self.visit_bounds(|name, value, weight| {
+                terms.push(Term {
+                    name: name.to_string(),
+                    value,
+                    weighted: value * weight,
+                })
+            });
+            return Score {
+                total: terms.iter().map(|t| t.weighted).sum(),
+                terms,
+                simulated_time: self.time,
+                reason: Some(reason),
+                friction_reversals: 0,
+            };
+        }
         let s = &self.spec;
         let duration = s.duration;
         let lost = (duration - self.time).max(0.0);
@@ -568,13 +659,14 @@ impl Measures {
         let total = terms.iter().map(|t| t.weighted).sum();
         let reason = match end {
             End::Complete => None,
-            End::Fell(r) | End::GaveUp(r) => Some(r),
+            End::Fell(r) | End::GaveUp(r) | End::Cut(r) => Some(r),
         };
         Score {
             total,
             terms,
             simulated_time: self.time,
             reason,
+            friction_reversals: 0,
         }
     }
 }

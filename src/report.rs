@@ -637,8 +637,13 @@ fn markdown(
         let (evaluations, wall) = optimisation_cost(history);
         let _ = writeln!(
             s,
-            "\n## Optimisation\n\n{} generations, {evaluations} evaluations, {:.0} s of evaluation wall time ({:.1} evaluations/s).",
-            history.len(),
+            "\n## Optimisation\n\n{} generations × {} member(s), {evaluations} evaluations, {:.0} s of evaluation wall time ({:.1} evaluations/s).",
+            history
+                .iter()
+                .map(|h| (h.round, h.generation))
+                .collect::<std::collections::BTreeSet<_>>()
+                .len(),
+            history.iter().map(|h| h.member + 1).max().unwrap_or(0),
             wall,
             evaluations as f64 / wall.max(1e-9)
         );

@@ -170,6 +170,13 @@ pub struct OptimizerSpec {
     /// Worker threads (0: all cores). Results do not depend on it.
     #[serde(default)]
     pub threads: usize,
+    /// Stop a candidate as soon as its score's lower bound exceeds the median score of its
+    /// member's previous generation, and rank it by that bound. CMA-ES recombines only the better
+    /// half, so this changes the search little and saves the time of simulating hopeless rises
+    /// to the end. The cutoff comes from the recorded history: runs stay deterministic and a
+    /// resumed run equals an uninterrupted one.
+    #[serde(default)]
+    pub cut_above_median: bool,
 }
 
 fn one_usize() -> usize {

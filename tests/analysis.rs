@@ -123,7 +123,7 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(
         md.contains(
-            "3 generations, 60 evaluations, 6 s of evaluation wall time (10.0 evaluations/s)"
+            "3 generations × 1 member(s), 60 evaluations, 6 s of evaluation wall time (10.0 evaluations/s)"
         ),
         "{md}"
     );

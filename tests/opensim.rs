@@ -199,8 +199,9 @@ fn opensim_inverse_dynamics_agrees_with_our_net_joint_moments() {
             .collect(),
     };
     let ours = sts_opt::analysis::net_joint_moments(&m, &shifted).unwrap();
+    // A frame every 5 ms: 400 frames over the 2 s.
     let frames: Vec<serde_json::Value> = (1..rows.len())
-        .step_by(10)
+        .step_by(((0.005 / dt).round() as usize).max(1))
         .map(|n| {
             let (prev, now) = (&rows[n - 1], &rows[n]);
             serde_json::json!({

@@ -684,3 +684,40 @@ fn bound_prosthesis_parameters_reach_the_passive_joints() {
     let name = &s.params.params[b.stiffness].name;
     assert_eq!(name, "prosthesis.knee.stiffness");
 }
+
+#[test]
+fn a_cut_candidate_scores_a_lower_bound_of_its_full_score() {
+    let s = quick("scenarios/baseline.ron", &["objective.duration=1.0"]);
+    let x = s.params.means();
+    let ev = Evaluator::new(s);
+    let full = ev.evaluate(&x);
+    assert!(full.reason.is_none(), "runs to the end: {:?}", full.reason);
+    // A cutoff above the full score never triggers: the bound only grows towards the score.
+    let kept = ev.evaluate_with_cutoff(&x, full.total * 1.01);
+    assert_eq!(kept, full);
+    let cutoff = 0.5 * full.total;
+    let cut = ev.evaluate_with_cutoff(&x, cutoff);
+    let reason = cut.reason.clone().unwrap_or_default();
+    assert!(reason.starts_with("cut at"), "{reason}");
+    assert!(
+        cut.simulated_time < 1.0,
+        "stopped early: {}",
+        cut.simulated_time
+    );
+    assert!(
+        cut.total > cutoff && cut.total <= full.total,
+        "bound {} vs cutoff {cutoff} and full score {}",
+        cut.total,
+        full.total
+    );
+    for t in &cut.terms {
+        let f = full.terms.iter().find(|f| f.name == t.name).unwrap();
+        assert!(
+            t.weighted <= f.weighted + 1e-12,
+            "{}: {} > {}",
+            t.name,
+            t.weighted,
+            f.weighted
+        );
+    }
+}

@@ -4,7 +4,10 @@ mod common;
 
 use common::{HoldController, model};
 use sts_opt::controller::ConstantExcitation;
+use sts_opt::evaluate::Evaluator;
 use sts_opt::model::JointFormulation;
+use sts_opt::params::ParFile;
+use sts_opt::scenario::load_scenario;
 use sts_opt::sim::Simulation;
 
 #[test]
@@ -288,4 +291,43 @@ fn passive_spring_damper_has_the_known_stiffness_and_damping() {
             "{formulation:?}: period {period:.5} s (analytic {analytic_period:.5}), decay {measured:.4}/s (analytic {expected:.4}), integrator decay {decay_undamped:.4}/s"
         );
     }
+}
+
+/// Friction reversals of the stage-8 baseline candidate (`tests/data/standing_candidate.par`, a
+/// model that rises and stands on both feet) simulated for 5 s at time step `dt`.
+fn standing_candidate_reversals(dt: f64) -> (u64, f64) {
+    let mut s = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
+    let mut m = (*s.model).clone();
+    m.time_step = dt;
+    s.model = std::sync::Arc::new(m);
+    let text = std::fs::read_to_string(common::path("tests/data/standing_candidate.par")).unwrap();
+    let (x, missing) = s
+        .params
+        .values_from(&ParFile::parse(&text, "standing_candidate.par").unwrap());
+    assert!(missing.is_empty(), "{missing:?}");
+    let score = Evaluator::new(s).evaluate(&x);
+    (score.friction_reversals, score.simulated_time)
+}
+
+#[test]
+fn standing_feet_chatter_at_half_a_millisecond_and_not_at_the_model_time_step() {
+    let model_dt = model("scenarios/models/baseline.ron").time_step;
+    let (at_model, t_model) = standing_candidate_reversals(model_dt);
+    let (at_half_ms, t_half) = standing_candidate_reversals(0.0005);
+    eprintln!(
+        "friction reversals: {at_model} at {model_dt} s ({t_model} s simulated), \
+         {at_half_ms} at 0.0005 s ({t_half} s)"
+    );
+    assert!(
+        t_model > 4.99 && t_half > 4.99,
+        "the candidate stands to the end"
+    );
+    assert!(
+        at_half_ms > 10_000,
+        "0.5 ms chatters: {at_half_ms} reversals"
+    );
+    assert!(
+        at_model < 50,
+        "the model's time step does not: {at_model} reversals"
+    );
 }

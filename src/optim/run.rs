@@ -305,8 +305,26 @@ fn generation(cp: &mut Checkpoint, ev: &Evaluator, pool: &rayon::ThreadPool, dir
         .iter()
         .flat_map(|&k| cp.members[k].es.ask().into_iter().map(move |x| (k, x)))
         .collect();
-    let scores: Vec<Score> =
-        pool.install(|| asked.par_iter().map(|(_, x)| ev.evaluate(x)).collect());
+    let cutoffs: Vec<Option<f64>> = (0..cp.members.len())
+        .map(|k| {
+            s.spec.optimizer.cut_above_median.then(|| {
+                cp.history
+                    .iter()
+                    .rev()
+                    .find(|r| r.round == cp.round && r.member == k)
+                    .map(|r| r.median)
+            })?
+        })
+        .collect();
+    let scores: Vec<Score> = pool.install(|| {
+        asked
+            .par_iter()
+            .map(|(k, x)| match cutoffs[*k] {
+                Some(c) => ev.evaluate_with_cutoff(x, c),
+                None => ev.evaluate(x),
+            })
+            .collect()
+    });
     let rate = asked.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
     let mut improved = false;
     for &k in &active {

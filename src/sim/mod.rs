@@ -130,8 +130,14 @@ pub struct Simulation {
     joint_tau: Vec<f64>,
     path_world: Vec<Vec<Point3<f64>>>,
     contact_weights: Vec<f64>,
+    /// Tangential (friction) force of each contact end against (ground, chair) in the last step.
+    previous_friction: Vec<[[Vector3<f64>; 2]; 2]>,
+    friction_reversals: u64,
     steps: u64,
 }
+
+/// Friction forces below this (N) are not counted when they reverse between two steps.
+pub const REVERSAL_FORCE_THRESHOLD: f64 = 10.0;
 
 impl Clone for Simulation {
     fn clone(&self) -> Self {
@@ -148,6 +154,8 @@ impl Clone for Simulation {
             joint_tau: self.joint_tau.clone(),
             path_world: self.path_world.clone(),
             contact_weights: self.contact_weights.clone(),
+            previous_friction: self.previous_friction.clone(),
+            friction_reversals: self.friction_reversals,
             steps: self.steps,
         }
     }
@@ -202,6 +210,8 @@ impl Simulation {
             contact_data,
             path_world,
             contact_weights: vec![0.0; model.contact_groups.len()],
+            previous_friction: vec![[[Vector3::zeros(); 2]; 2]; model.contacts.len()],
+            friction_reversals: 0,
             world,
             pipeline: PhysicsPipeline::new(),
             model,
@@ -337,7 +347,7 @@ impl Simulation {
                 }
             };
             let radius = c.shape.radius();
-            for end in ends.iter().take(n) {
+            for (e, end) in ends.iter().take(n).enumerate() {
                 let data = &self.contact_data[ci];
                 let tests: [(Option<Penetration>, Option<&PairProperties>); 2] = [
                     (
@@ -352,8 +362,11 @@ impl Simulation {
                         data.chair.as_ref(),
                     ),
                 ];
-                for (pen, props) in tests {
+                for (k, (pen, props)) in tests.into_iter().enumerate() {
                     let (Some(pen), Some(props)) = (pen, props) else {
+                        if apply {
+                            self.previous_friction[ci][e][k] = Vector3::zeros();
+                        }
                         continue;
                     };
                     let point = Point3::from(pen.point);
@@ -366,6 +379,15 @@ impl Simulation {
                     g.torque += pen.point.cross(&f);
                     self.contact_weights[c.group] += fn_;
                     if apply {
+                        let friction = f - pen.normal * f.dot(&pen.normal);
+                        let previous = &mut self.previous_friction[ci][e][k];
+                        if friction.dot(previous) < 0.0
+                            && friction.norm() > REVERSAL_FORCE_THRESHOLD
+                            && previous.norm() > REVERSAL_FORCE_THRESHOLD
+                        {
+                            self.friction_reversals += 1;
+                        }
+                        *previous = friction;
                         let rb = &mut self.world.bodies[self.world.handles[c.body]];
                         let arm = pen.point - pose.translation.vector;
                         rb.add_force(to_glam(&f), false);
@@ -378,6 +400,14 @@ impl Simulation {
             g.cop = if w > 0.0 { g.cop / w } else { Vector3::zeros() };
             g.torque -= g.cop.cross(&g.force);
         }
+    }
+
+    /// How many times, over all steps so far, a contact's friction force (above
+    /// [`REVERSAL_FORCE_THRESHOLD`]) pointed against its direction of the step before. A few are
+    /// physical (a foot that stops sliding); one per step and contact is the period-two chatter of
+    /// an explicit friction force too stiff for the time step (README, "Time step").
+    pub fn friction_reversals(&self) -> u64 {
+        self.friction_reversals
     }
 
     /// Advances the simulation by one time step.
