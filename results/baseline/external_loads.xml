@@ -1,0 +1,6 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40000"><ExternalLoads name="contacts"><objects>
+<ExternalForce name="foot_r"><applied_to_body>calcn_r</applied_to_body><force_expressed_in_body>ground</force_expressed_in_body><point_expressed_in_body>ground</point_expressed_in_body><force_identifier>foot_r_force_v</force_identifier><point_identifier>foot_r_force_p</point_identifier><torque_identifier>foot_r_torque_</torque_identifier></ExternalForce>
+<ExternalForce name="foot_l"><applied_to_body>calcn_l</applied_to_body><force_expressed_in_body>ground</force_expressed_in_body><point_expressed_in_body>ground</point_expressed_in_body><force_identifier>foot_l_force_v</force_identifier><point_identifier>foot_l_force_p</point_identifier><torque_identifier>foot_l_torque_</torque_identifier></ExternalForce>
+<ExternalForce name="seat"><applied_to_body>pelvis</applied_to_body><force_expressed_in_body>ground</force_expressed_in_body><point_expressed_in_body>ground</point_expressed_in_body><force_identifier>seat_force_v</force_identifier><point_identifier>seat_force_p</point_identifier><torque_identifier>seat_torque_</torque_identifier></ExternalForce>
+</objects><datafile>external_loads.mot</datafile></ExternalLoads></OpenSimDocument>
