@@ -721,3 +721,26 @@ fn a_cut_candidate_scores_a_lower_bound_of_its_full_score() {
         );
     }
 }
+
+#[test]
+fn a_run_starts_from_its_starting_point_and_never_ends_worse() {
+    let s = quick("scenarios/baseline.ron", &["optimizer.generations=2"]);
+    let start = Evaluator::new(s.clone()).evaluate(&s.params.means());
+    let root = tmp("start");
+    let dir = run_to_end(s, &root, "start", false);
+    let cp = read_checkpoint(&dir).unwrap();
+    let best = cp.best.unwrap();
+    assert!(
+        best.score.total <= start.total,
+        "{} > {}",
+        best.score.total,
+        start.total
+    );
+    // 1 (the starting point) + 2 generations × 2 members × 6 candidates.
+    assert_eq!(cp.evaluations, 25);
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    assert!(
+        log.contains(&format!("starting point scores {:?}", start.total)),
+        "{log}"
+    );
+}

@@ -71,7 +71,7 @@ pub struct Best {
     pub std: Vec<f64>,
     /// Its score with breakdown.
     pub score: Score,
-    /// Round, member and generation that found it.
+    /// Round, member and generation that found it; generation 0: the starting point.
     pub found: (usize, usize, u64),
 }
 
@@ -424,6 +424,22 @@ pub fn drive(
         );
         b
     });
+    if cp.evaluations == 0 && cp.best.is_none() {
+        // The starting point itself (the init file's values or the scenario means) is the first
+        // best, so that a run refining a result never ends worse than it started.
+        let x = s.params.means();
+        let score = ev.evaluate(&x);
+        log(dir, &format!("starting point scores {:?}", score.total));
+        cp.evaluations = 1;
+        cp.best = Some(Best {
+            mean: x.clone(),
+            std: s.params.stds(),
+            x,
+            score,
+            found: (0, 0, 0),
+        });
+        save(dir, s, cp, true)?;
+    }
     while !cp.finished {
         let improved = generation(cp, ev, &pool, dir);
         if cp.members.iter().all(|m| m.done.is_some()) {
