@@ -28,6 +28,9 @@ pub struct Analysis {
     pub duration: f64,
     /// Mean pelvis height over the last 0.5 s (m).
     pub final_pelvis_height: f64,
+    /// Mean knee flexion over the last 0.5 s (deg, positive = flexed), right then left.
+    #[serde(default)]
+    pub final_knee_flexion: [f64; 2],
     /// Largest horizontal displacement of each foot from its start (m), right then left.
     pub foot_slide: [f64; 2],
     /// Vertical force on each foot at the end (N), right then left.
@@ -107,6 +110,13 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
     let reached_088 = (0..time.len()).find(|&i| ty[i] >= 0.88).map(|i| time[i]);
     let last = window(&time, duration - 0.5, duration);
     let final_pelvis_height = last.iter().map(|&i| ty[i]).sum::<f64>() / last.len().max(1) as f64;
+    let mut final_knee_flexion = [0.0; 2];
+    for (k, side) in ["r", "l"].iter().enumerate() {
+        let knee = column(t, &format!("knee_angle_{side}"))?;
+        final_knee_flexion[k] =
+            -last.iter().map(|&i| knee[i]).sum::<f64>() / last.len().max(1) as f64 * 180.0
+                / std::f64::consts::PI;
+    }
     let mut peak_moments = BTreeMap::new();
     for d in &model.dofs {
         if d.kind == DofKind::Rotation && model.joints[d.joint].parent.is_some() {
@@ -139,6 +149,7 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
         reached_088,
         duration,
         final_pelvis_height,
+        final_knee_flexion,
         foot_slide,
         final_foot_load,
         peak_grf,
@@ -432,6 +443,55 @@ pub fn optimisation_cost(history: &[HistoryRow]) -> (u64, f64) {
     (evaluations, wall)
 }
 
+/// Where a baseline result differs from the thesis BM and from young adults, in sentences built
+/// from the analysis (thresholds: 0.1 s for times, 10 deg for angles, the measured ranges).
+fn baseline_differences(a: &Analysis, peak_hip_flexion: f64) -> String {
+    let mut notes = Vec::new();
+    if let Some(t) = a.seat_off
+        && (t - 0.47).abs() > 0.1
+    {
+        notes.push(format!(
+            "Seat-off comes {:.2} s {} than the thesis's 0.47 s.",
+            (t - 0.47).abs(),
+            if t > 0.47 { "later" } else { "earlier" }
+        ));
+    }
+    if a.end.is_none() {
+        notes.push(format!(
+            "The end of motion is never reached: over the last 0.5 s the pelvis stands at {:.3} m, \
+             below the 0.93 m threshold (young adults stand at 0.93–0.95 m), with the knees flexed \
+             {:.0}° / {:.0}° (right / left), so the end time and P1 are undefined.",
+            a.final_pelvis_height, a.final_knee_flexion[0], a.final_knee_flexion[1]
+        ));
+    }
+    if (peak_hip_flexion - 67.0).abs() > 10.0 {
+        notes.push(format!(
+            "The hips flex {:.0}° {} than the thesis's about 67°: a {} rise.",
+            (peak_hip_flexion - 67.0).abs(),
+            if peak_hip_flexion < 67.0 {
+                "less"
+            } else {
+                "more"
+            },
+            if peak_hip_flexion < 67.0 {
+                "more upright"
+            } else {
+                "more flexed"
+            }
+        ));
+    }
+    let grf = a.grf_doa.abs();
+    notes.push(format!(
+        "The vertical-GRF asymmetry ({grf:.1} %) is {} young adults' 5.7 ± 4.7 %.",
+        if (1.0..=10.4).contains(&grf) {
+            "within one standard deviation of"
+        } else {
+            "outside one standard deviation of"
+        }
+    ));
+    format!("Differences: {}", notes.join(" "))
+}
+
 fn markdown(
     model: &Model,
     a: &Analysis,
@@ -617,6 +677,7 @@ fn markdown(
             a.hip_doa.abs()
         );
         let _ = writeln!(s, "| peak hip flexion | {hip:.1} deg | about 67 deg | — |");
+        let _ = writeln!(s, "\n{}", baseline_differences(a, hip));
     }
     let _ = writeln!(
         s,

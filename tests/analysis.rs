@@ -150,6 +150,29 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
         "| DoA vertical GRF (right = S) | {:.1} % |",
         a.grf_doa
     )));
+    // Final knee flexion: mean over the last 0.5 s, degrees, flexion positive.
+    let knee = t.series("knee_angle_r").unwrap();
+    let end_t = *time.last().unwrap();
+    let last: Vec<usize> = (0..time.len())
+        .filter(|&i| time[i] >= end_t - 0.5 - 1e-9)
+        .collect();
+    let flexion = -last.iter().map(|&i| knee[i]).sum::<f64>() / last.len() as f64 * 180.0
+        / std::f64::consts::PI;
+    assert!(
+        (a.final_knee_flexion[0] - flexion).abs() < 0.05,
+        "{} vs {flexion}",
+        a.final_knee_flexion[0]
+    );
+    assert!(md.contains("Differences: "), "{md}");
+    if a.end.is_none() {
+        assert!(
+            md.contains(&format!(
+                "with the knees flexed {:.0}°",
+                a.final_knee_flexion[0]
+            )),
+            "{md}"
+        );
+    }
     let (a2, _) = analyse(&m, &t).unwrap();
     // Against itself, every compensation difference is zero (or `—` for an event not reached).
     let table = sts_opt::report::compensation(&a2, &a2);
