@@ -209,3 +209,18 @@ fn garbage_never_panics() {
             .contains("cannot read")
     );
 }
+
+#[test]
+fn implicit_friction_needs_the_multibody_formulation() {
+    let e = error_for(
+        "implicit.ron",
+        "joints: Multibody)",
+        "joints: Impulse, friction: Implicit)",
+    );
+    assert!(
+        e.contains("`friction: Implicit` needs `joints: Multibody`"),
+        "{e}"
+    );
+    let line = line_of(&base_text(), "integration: (time_step");
+    assert!(e.contains(&format!(":{line}:")), "{e}");
+}

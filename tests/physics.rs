@@ -5,6 +5,7 @@ mod common;
 use common::{HoldController, model};
 use sts_opt::controller::ConstantExcitation;
 use sts_opt::evaluate::Evaluator;
+use sts_opt::model::FrictionIntegration;
 use sts_opt::model::JointFormulation;
 use sts_opt::params::ParFile;
 use sts_opt::scenario::load_scenario;
@@ -293,27 +294,33 @@ fn passive_spring_damper_has_the_known_stiffness_and_damping() {
     }
 }
 
-/// Friction reversals of the stage-8 baseline candidate (`tests/data/standing_candidate.par`, a
-/// model that rises and stands on both feet) simulated for 5 s at time step `dt`.
-fn standing_candidate_reversals(dt: f64) -> (u64, f64) {
+/// The baseline scenario with time step `dt` and friction integration `friction`, and the
+/// parameters of `par` (relative to the repository).
+fn baseline_with(dt: f64, friction: FrictionIntegration, par: &str) -> (Evaluator, Vec<f64>) {
     let mut s = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
     let mut m = (*s.model).clone();
     m.time_step = dt;
+    m.friction_integration = friction;
     s.model = std::sync::Arc::new(m);
-    let text = std::fs::read_to_string(common::path("tests/data/standing_candidate.par")).unwrap();
-    let (x, missing) = s
-        .params
-        .values_from(&ParFile::parse(&text, "standing_candidate.par").unwrap());
+    let text = std::fs::read_to_string(common::path(par)).unwrap();
+    let (x, missing) = s.params.values_from(&ParFile::parse(&text, par).unwrap());
     assert!(missing.is_empty(), "{missing:?}");
-    let score = Evaluator::new(s).evaluate(&x);
+    (Evaluator::new(s), x)
+}
+
+/// Friction reversals of the stage-8 baseline candidate (`tests/data/standing_candidate.par`, a
+/// model that rises and stands on both feet) simulated for 5 s, and the time it stood.
+fn standing_candidate_reversals(dt: f64, friction: FrictionIntegration) -> (u64, f64) {
+    let (ev, x) = baseline_with(dt, friction, "tests/data/standing_candidate.par");
+    let score = ev.evaluate(&x);
     (score.friction_reversals, score.simulated_time)
 }
 
 #[test]
 fn standing_feet_chatter_at_half_a_millisecond_and_not_at_the_model_time_step() {
     let model_dt = model("scenarios/models/baseline.ron").time_step;
-    let (at_model, t_model) = standing_candidate_reversals(model_dt);
-    let (at_half_ms, t_half) = standing_candidate_reversals(0.0005);
+    let (at_model, t_model) = standing_candidate_reversals(model_dt, FrictionIntegration::Explicit);
+    let (at_half_ms, t_half) = standing_candidate_reversals(0.0005, FrictionIntegration::Explicit);
     eprintln!(
         "friction reversals: {at_model} at {model_dt} s ({t_model} s simulated), \
          {at_half_ms} at 0.0005 s ({t_half} s)"
@@ -330,4 +337,51 @@ fn standing_feet_chatter_at_half_a_millisecond_and_not_at_the_model_time_step() 
         at_model < 50,
         "the model's time step does not: {at_model} reversals"
     );
+}
+
+#[test]
+fn implicit_friction_does_not_chatter_at_one_millisecond() {
+    let (explicit, _) = standing_candidate_reversals(0.001, FrictionIntegration::Explicit);
+    let (implicit, t) = standing_candidate_reversals(0.001, FrictionIntegration::Implicit);
+    eprintln!("friction reversals at 1 ms: explicit {explicit}, implicit {implicit} ({t} s)");
+    assert!(
+        explicit > 5_000,
+        "explicit friction chatters at 1 ms: {explicit}"
+    );
+    assert!(implicit < 50, "implicit friction does not: {implicit}");
+}
+
+#[test]
+fn implicit_friction_reproduces_the_explicit_rise_within_two_millimetres() {
+    // The committed baseline rise, 0-2 s (seated, seat-off, rise, standing).
+    let par = "results/baseline/best.par";
+    let run = |dt: f64, friction| {
+        let (ev, x) = baseline_with(dt, friction, par);
+        ev.evaluate_recorded(&x, (0.01 / dt).round() as u64).1
+    };
+    let largest = |a: &sts_opt::output::Table, b: &sts_opt::output::Table| {
+        let mut worst = [0.0f64; 3];
+        for (ra, rb) in a.rows.iter().zip(&b.rows).take_while(|(r, _)| r[0] <= 2.0) {
+            for (w, name) in worst
+                .iter_mut()
+                .zip(["pelvis_ty", "calcn_r_x", "calcn_l_z"])
+            {
+                let c = a.column(name).unwrap();
+                *w = w.max((ra[c] - rb[c]).abs());
+            }
+        }
+        worst
+    };
+    let explicit = run(0.00025, FrictionIntegration::Explicit);
+    let implicit = run(0.00025, FrictionIntegration::Implicit);
+    let finer = run(0.000125, FrictionIntegration::Explicit);
+    let (step_error, method) = (largest(&explicit, &finer), largest(&explicit, &implicit));
+    eprintln!(
+        "0-2 s at 0.25 ms, largest differences (pelvis_ty, calcn_r_x, calcn_l_z) in m: implicit vs \
+         explicit {method:?}; explicit vs explicit at 0.125 ms {step_error:?}"
+    );
+    // The same rise within 2 mm (measured 1.6 mm, five times the explicit step's own error of
+    // 0.3 mm: the implicit option buys stability at long steps, not accuracy at short ones).
+    assert!(method.iter().all(|&d| d < 2e-3), "{method:?}");
+    assert!(step_error.iter().all(|&d| d < 1e-3), "{step_error:?}");
 }

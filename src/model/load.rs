@@ -1250,6 +1250,14 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
             s.integration.time_step
         ));
     }
+    if s.integration.friction == crate::model::FrictionIntegration::Implicit
+        && s.integration.joints != crate::model::JointFormulation::Multibody
+    {
+        c.error(
+            sources.field(int_at, "friction"),
+            "integration: `friction: Implicit` needs `joints: Multibody` (it uses the multibody's mass matrix)".into(),
+        );
+    }
     if s.integration.substeps == 0 {
         c.error(
             sources.field(int_at, "substeps"),
@@ -1342,6 +1350,7 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         time_step: s.integration.time_step,
         substeps: s.integration.substeps,
         joint_formulation: s.integration.joints,
+        friction_integration: s.integration.friction,
         settle,
     };
     let mut warnings = c.warnings;

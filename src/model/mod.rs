@@ -9,7 +9,7 @@ pub mod load;
 pub mod spec;
 
 use rapier3d_f64::na::Vector3;
-pub use spec::JointFormulation;
+pub use spec::{FrictionIntegration, JointFormulation};
 
 /// A rigid body with its frame at its centre of mass.
 #[derive(Debug, Clone)]
@@ -242,6 +242,8 @@ pub struct Model {
     pub substeps: usize,
     /// Joint formulation in rapier.
     pub joint_formulation: JointFormulation,
+    /// Friction integration (implicit needs the multibody formulation).
+    pub friction_integration: FrictionIntegration,
     /// Settling: DoF index, search interval (m) and load fraction.
     pub settle: Option<(usize, (f64, f64), f64)>,
 }

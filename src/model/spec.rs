@@ -352,6 +352,20 @@ pub enum JointFormulation {
     Impulse,
 }
 
+/// How the contacts' friction force enters a time step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum FrictionIntegration {
+    /// The Hollars force of the step's start velocity (methods §2 as written). Needs a short
+    /// step: a loaded foot's friction chatters above about 0.25 ms (README, "Time step").
+    #[default]
+    Explicit,
+    /// Linearly implicit: the Hollars force as a damper (its secant slope) acting on the contact
+    /// point's end-of-step velocity, through the point's effective inverse mass from the
+    /// multibody's mass matrix, with the last step's velocity change from other forces as the
+    /// predictor (so steady creep equals the explicit law's). Multibody formulation only.
+    Implicit,
+}
+
 /// Time stepping.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -362,6 +376,8 @@ pub struct IntegrationSpec {
     pub substeps: usize,
     /// Joint formulation.
     pub joints: JointFormulation,
+    /// Friction integration.
+    pub friction: FrictionIntegration,
 }
 
 impl Default for IntegrationSpec {
@@ -370,6 +386,7 @@ impl Default for IntegrationSpec {
             time_step: 0.001,
             substeps: 1,
             joints: JointFormulation::Multibody,
+            friction: FrictionIntegration::Explicit,
         }
     }
 }

@@ -6,6 +6,7 @@
 //! simulation is built; the step allocates nothing.
 
 pub mod coords;
+pub mod friction;
 pub mod world;
 
 use crate::contact::{self, PairProperties, Penetration};
@@ -133,6 +134,9 @@ pub struct Simulation {
     /// Tangential (friction) force of each contact end against (ground, chair) in the last step.
     previous_friction: Vec<[[Vector3<f64>; 2]; 2]>,
     friction_reversals: u64,
+    /// The implicit friction solver (`integration.friction: Implicit`), one pair per contact end
+    /// and environment.
+    implicit_friction: Option<friction::ImplicitFriction>,
     steps: u64,
 }
 
@@ -156,6 +160,7 @@ impl Clone for Simulation {
             contact_weights: self.contact_weights.clone(),
             previous_friction: self.previous_friction.clone(),
             friction_reversals: self.friction_reversals,
+            implicit_friction: self.implicit_friction.clone(),
             steps: self.steps,
         }
     }
@@ -212,6 +217,11 @@ impl Simulation {
             contact_weights: vec![0.0; model.contact_groups.len()],
             previous_friction: vec![[[Vector3::zeros(); 2]; 2]; model.contacts.len()],
             friction_reversals: 0,
+            implicit_friction: (model.friction_integration
+                == crate::model::FrictionIntegration::Implicit)
+                .then(|| {
+                    friction::ImplicitFriction::new(4 * model.contacts.len(), model.dofs.len())
+                }),
             world,
             pipeline: PhysicsPipeline::new(),
             model,
@@ -333,6 +343,11 @@ impl Simulation {
             *g = ContactOutput::default();
         }
         self.contact_weights.fill(0.0);
+        if apply && let Some(solver) = self.implicit_friction.as_mut() {
+            for p in solver.pairs.iter_mut() {
+                p.active = false;
+            }
+        }
         let v_t = self.model.friction_transition_velocity;
         for (ci, c) in self.model.contacts.iter().enumerate() {
             let pose = self.state.body_poses[c.body];
@@ -371,7 +386,26 @@ impl Simulation {
                     };
                     let point = Point3::from(pen.point);
                     let v = self.point_velocity(c.body, &point);
-                    let f = contact::contact_force(props, radius, &pen, &v, v_t);
+                    // The first step has no mass matrix from rapier yet: explicit friction.
+                    let implicit_now = apply && self.steps > 0;
+                    let f = match self.implicit_friction.as_mut().filter(|_| implicit_now) {
+                        // Normal force now, friction after the joint solve below.
+                        Some(solver) => {
+                            let vn = pen.normal * v.dot(&pen.normal);
+                            let f = contact::contact_force(props, radius, &pen, &vn, v_t);
+                            solver.pairs[(ci * 2 + e) * 2 + k] = friction::Pair {
+                                active: true,
+                                body: c.body,
+                                point: pen.point,
+                                normal: pen.normal,
+                                normal_force: f.dot(&pen.normal).max(0.0),
+                                velocity: v - vn,
+                                props: Some(*props),
+                            };
+                            f
+                        }
+                        None => contact::contact_force(props, radius, &pen, &v, v_t),
+                    };
                     let g = &mut self.state.contacts[c.group];
                     g.force += f;
                     let fn_ = f.dot(&pen.normal).max(0.0);
@@ -381,13 +415,16 @@ impl Simulation {
                     if apply {
                         let friction = f - pen.normal * f.dot(&pen.normal);
                         let previous = &mut self.previous_friction[ci][e][k];
-                        if friction.dot(previous) < 0.0
+                        if self.implicit_friction.is_none()
+                            && friction.dot(previous) < 0.0
                             && friction.norm() > REVERSAL_FORCE_THRESHOLD
                             && previous.norm() > REVERSAL_FORCE_THRESHOLD
                         {
                             self.friction_reversals += 1;
                         }
-                        *previous = friction;
+                        if self.implicit_friction.is_none() {
+                            *previous = friction;
+                        }
                         let rb = &mut self.world.bodies[self.world.handles[c.body]];
                         let arm = pen.point - pose.translation.vector;
                         rb.add_force(to_glam(&f), false);
@@ -396,9 +433,57 @@ impl Simulation {
                 }
             }
         }
+        if apply && self.steps > 0 {
+            self.apply_implicit_friction();
+        }
         for (g, &w) in self.state.contacts.iter_mut().zip(&self.contact_weights) {
             g.cop = if w > 0.0 { g.cop / w } else { Vector3::zeros() };
             g.torque -= g.cop.cross(&g.force);
+        }
+    }
+
+    /// With `integration.friction: Implicit`, solves the friction of this step's contact pairs
+    /// together (see [`friction`]) and applies it to the bodies and the contact outputs.
+    fn apply_implicit_friction(&mut self) {
+        let Some(solver) = self.implicit_friction.as_mut() else {
+            return;
+        };
+        let joints = &self.world.multibody_joints;
+        let Some(multibody) = joints
+            .rigid_body_link(self.world.handles[0])
+            .and_then(|link| joints.get_multibody(link.multibody))
+        else {
+            return;
+        };
+        solver.solve(
+            multibody,
+            &self.world.links,
+            &self.state.body_poses,
+            self.model.time_step,
+            self.model.friction_transition_velocity,
+        );
+        for (i, pair) in solver.pairs.iter().enumerate() {
+            if !pair.active {
+                continue;
+            }
+            let f = solver.forces[i];
+            let (ci, e, k) = (i / 4, (i / 2) % 2, i % 2);
+            let body = self.model.contacts[ci].body;
+            let g = &mut self.state.contacts[self.model.contacts[ci].group];
+            g.force += f;
+            g.torque += pair.point.cross(&f);
+            let previous = &mut self.previous_friction[ci][e][k];
+            if f.dot(previous) < 0.0
+                && f.norm() > REVERSAL_FORCE_THRESHOLD
+                && previous.norm() > REVERSAL_FORCE_THRESHOLD
+            {
+                self.friction_reversals += 1;
+            }
+            *previous = f;
+            let rb = &mut self.world.bodies[self.world.handles[body]];
+            let arm = pair.point - self.state.body_poses[body].translation.vector;
+            rb.add_force(to_glam(&f), false);
+            rb.add_torque(to_glam(&arm.cross(&f)), false);
         }
     }
 
