@@ -73,6 +73,11 @@ pub fn peak(values: &[f64], idx: &[usize]) -> f64 {
         .fold(f64::NEG_INFINITY, f64::max)
 }
 
+/// Mean of `values` over the given indices (0 when empty).
+pub fn mean(values: &[f64], idx: &[usize]) -> f64 {
+    idx.iter().map(|&i| values[i]).sum::<f64>() / idx.len().max(1) as f64
+}
+
 /// Maximum absolute value over the given indices.
 pub fn peak_abs(values: &[f64], idx: &[usize]) -> f64 {
     idx.iter().map(|&i| values[i].abs()).fold(0.0, f64::max)

@@ -109,13 +109,11 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
     }
     let reached_088 = (0..time.len()).find(|&i| ty[i] >= 0.88).map(|i| time[i]);
     let last = window(&time, duration - 0.5, duration);
-    let final_pelvis_height = last.iter().map(|&i| ty[i]).sum::<f64>() / last.len().max(1) as f64;
+    let final_pelvis_height = mean(&ty, &last);
     let mut final_knee_flexion = [0.0; 2];
     for (k, side) in ["r", "l"].iter().enumerate() {
         let knee = column(t, &format!("knee_angle_{side}"))?;
-        final_knee_flexion[k] =
-            -last.iter().map(|&i| knee[i]).sum::<f64>() / last.len().max(1) as f64 * 180.0
-                / std::f64::consts::PI;
+        final_knee_flexion[k] = -mean(&knee, &last) * 180.0 / std::f64::consts::PI;
     }
     let mut peak_moments = BTreeMap::new();
     for d in &model.dofs {
@@ -465,19 +463,14 @@ fn baseline_differences(a: &Analysis, peak_hip_flexion: f64) -> String {
         ));
     }
     if (peak_hip_flexion - 67.0).abs() > 10.0 {
+        let (amount, rise) = if peak_hip_flexion < 67.0 {
+            ("less", "more upright")
+        } else {
+            ("more", "more flexed")
+        };
         notes.push(format!(
-            "The hips flex {:.0}° {} than the thesis's about 67°: a {} rise.",
-            (peak_hip_flexion - 67.0).abs(),
-            if peak_hip_flexion < 67.0 {
-                "less"
-            } else {
-                "more"
-            },
-            if peak_hip_flexion < 67.0 {
-                "more upright"
-            } else {
-                "more flexed"
-            }
+            "The hips flex {:.0}° {amount} than the thesis's about 67°: a {rise} rise.",
+            (peak_hip_flexion - 67.0).abs()
         ));
     }
     let grf = a.grf_doa.abs();

@@ -16,13 +16,13 @@ use crate::contact::{PairProperties, friction_coefficient};
 use rapier3d_f64::na::{DMatrix, DVector, Isometry3, Matrix3, Vector3};
 use rapier3d_f64::prelude::Multibody;
 
-/// One contact pair's data for a step.
-#[derive(Debug, Clone, Copy, Default)]
+/// One penetrating contact pair's data for a step.
+#[derive(Debug, Clone, Copy)]
 pub struct Pair {
-    /// Whether it penetrates this step.
-    pub active: bool,
     /// Model body index.
     pub body: usize,
+    /// Contact group it reports to.
+    pub group: usize,
     /// Contact point, world (m).
     pub point: Vector3<f64>,
     /// Unit normal (environment → body).
@@ -32,18 +32,19 @@ pub struct Pair {
     /// Tangential velocity of the point (m/s).
     pub velocity: Vector3<f64>,
     /// Friction coefficients of the pair.
-    pub props: Option<PairProperties>,
+    pub props: PairProperties,
 }
 
 /// The solver's state and buffers.
 #[derive(Debug, Clone)]
 pub struct ImplicitFriction {
-    /// This step's pairs (filled by the caller).
-    pub pairs: Vec<Pair>,
+    /// This step's penetrating pairs (filled by the caller; `None`: not in contact).
+    pub pairs: Vec<Option<Pair>>,
     /// Friction force of each pair found by the last solve (N).
     pub forces: Vec<Vector3<f64>>,
     previous_velocity: Vec<Option<Vector3<f64>>>,
-    active: Vec<usize>,
+    /// This step's pairs in contact: index, data and tangential projection I − n nᵀ.
+    active: Vec<(usize, Pair, Matrix3<f64>)>,
     jacobian: DMatrix<f64>,
     minv_jt: DMatrix<f64>,
     w: DMatrix<f64>,
@@ -58,7 +59,7 @@ impl ImplicitFriction {
     pub fn new(n_pairs: usize, ndofs: usize) -> Self {
         let n = 3 * n_pairs;
         Self {
-            pairs: vec![Pair::default(); n_pairs],
+            pairs: vec![None; n_pairs],
             forces: vec![Vector3::zeros(); n_pairs],
             previous_velocity: vec![None; n_pairs],
             active: Vec::with_capacity(n_pairs),
@@ -84,10 +85,12 @@ impl ImplicitFriction {
     ) {
         self.active.clear();
         self.active
-            .extend((0..self.pairs.len()).filter(|&i| self.pairs[i].active));
-        for i in 0..self.pairs.len() {
-            if !self.pairs[i].active {
-                self.previous_velocity[i] = None;
+            .extend(self.pairs.iter().enumerate().filter_map(|(i, p)| {
+                p.map(|p| (i, p, Matrix3::identity() - p.normal * p.normal.transpose()))
+            }));
+        for (previous, pair) in self.previous_velocity.iter_mut().zip(&self.pairs) {
+            if pair.is_none() {
+                *previous = None;
             }
         }
         let m = 3 * self.active.len();
@@ -97,8 +100,7 @@ impl ImplicitFriction {
         }
         let ndofs = self.jacobian.ncols();
         // Point jacobians of the active pairs: v_point = (J_lin + J_ang × r) q̇.
-        for (row, &i) in self.active.iter().enumerate() {
-            let p = &self.pairs[i];
+        for (row, (_, p, _)) in self.active.iter().enumerate() {
             let j = multibody.body_jacobian(links[p.body]);
             let r = p.point - poses[p.body].translation.vector;
             for col in 0..ndofs {
@@ -117,7 +119,7 @@ impl ImplicitFriction {
         let mut w = self.w.view_mut((0, 0), (m, m));
         w.gemm(1.0, &jac, &self.minv_jt.columns(0, m), 0.0);
         // Velocity changes the last friction impulses explain, per active pair.
-        for (row, &i) in self.active.iter().enumerate() {
+        for (row, &(i, _, _)) in self.active.iter().enumerate() {
             for k in 0..3 {
                 self.impulse[3 * row + k] = dt * self.forces[i][k];
             }
@@ -131,9 +133,7 @@ impl ImplicitFriction {
         );
         let mut a = self.a.view_mut((0, 0), (m, m));
         a.fill(0.0);
-        for (row, &i) in self.active.iter().enumerate() {
-            let p = self.pairs[i];
-            let proj_i = Matrix3::identity() - p.normal * p.normal.transpose();
+        for (row, &(i, p, proj_i)) in self.active.iter().enumerate() {
             let other = self.previous_velocity[i].map_or(Vector3::zeros(), |prev| {
                 let explained =
                     Vector3::new(self.wf[3 * row], self.wf[3 * row + 1], self.wf[3 * row + 2]);
@@ -141,13 +141,11 @@ impl ImplicitFriction {
             });
             self.previous_velocity[i] = Some(p.velocity);
             let predicted = proj_i * (p.velocity + other);
-            let props = p.props.expect("an active pair has properties");
             // Secant slope of the Hollars law at the predicted slip (its limit at zero slip).
             let slip = predicted.norm().max(1e-9);
-            let c = p.normal_force * friction_coefficient(&props, slip, transition_velocity) / slip;
-            for (col_pair, &jdx) in self.active.iter().enumerate() {
-                let nj = self.pairs[jdx].normal;
-                let proj_j = Matrix3::identity() - nj * nj.transpose();
+            let c =
+                p.normal_force * friction_coefficient(&p.props, slip, transition_velocity) / slip;
+            for (col_pair, &(_, _, proj_j)) in self.active.iter().enumerate() {
                 let block = self
                     .w
                     .fixed_view::<3, 3>(3 * row, 3 * col_pair)
@@ -166,7 +164,7 @@ impl ImplicitFriction {
         }
         solve_in_place(&mut self.a, &mut self.rhs, m);
         self.forces.fill(Vector3::zeros());
-        for (row, &i) in self.active.iter().enumerate() {
+        for (row, &(i, _, _)) in self.active.iter().enumerate() {
             self.forces[i] = Vector3::new(
                 self.rhs[3 * row],
                 self.rhs[3 * row + 1],

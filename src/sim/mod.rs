@@ -131,8 +131,8 @@ pub struct Simulation {
     joint_tau: Vec<f64>,
     path_world: Vec<Vec<Point3<f64>>>,
     contact_weights: Vec<f64>,
-    /// Tangential (friction) force of each contact end against (ground, chair) in the last step.
-    previous_friction: Vec<[[Vector3<f64>; 2]; 2]>,
+    /// Friction force of each contact pair ([`pair_index`]) in the last step (N).
+    previous_friction: Vec<Vector3<f64>>,
     friction_reversals: u64,
     /// The implicit friction solver (`integration.friction: Implicit`), one pair per contact end
     /// and environment.
@@ -142,6 +142,35 @@ pub struct Simulation {
 
 /// Friction forces below this (N) are not counted when they reverse between two steps.
 pub const REVERSAL_FORCE_THRESHOLD: f64 = 10.0;
+
+/// Index of the contact pair of model contact `contact`, capsule end `end` (0 for a sphere) and
+/// environment `environment` (0 ground, 1 chair): four pairs per contact.
+fn pair_index(contact: usize, end: usize, environment: usize) -> usize {
+    (contact * 2 + end) * 2 + environment
+}
+
+/// Records a pair's friction force of this step, counting a reversal against the last one
+/// (both above [`REVERSAL_FORCE_THRESHOLD`]).
+fn record_friction(previous: &mut Vector3<f64>, friction: Vector3<f64>, reversals: &mut u64) {
+    if friction.dot(previous) < 0.0
+        && friction.norm() > REVERSAL_FORCE_THRESHOLD
+        && previous.norm() > REVERSAL_FORCE_THRESHOLD
+    {
+        *reversals += 1;
+    }
+    *previous = friction;
+}
+
+/// Adds force `f` (N, world) acting at `point` to a body whose centre of mass is at `origin`.
+fn add_force_at(
+    rb: &mut rapier3d_f64::prelude::RigidBody,
+    origin: &Vector3<f64>,
+    point: &Vector3<f64>,
+    f: &Vector3<f64>,
+) {
+    rb.add_force(to_glam(f), false);
+    rb.add_torque(to_glam(&(point - origin).cross(f)), false);
+}
 
 impl Clone for Simulation {
     fn clone(&self) -> Self {
@@ -215,12 +244,15 @@ impl Simulation {
             contact_data,
             path_world,
             contact_weights: vec![0.0; model.contact_groups.len()],
-            previous_friction: vec![[[Vector3::zeros(); 2]; 2]; model.contacts.len()],
+            previous_friction: vec![Vector3::zeros(); pair_index(model.contacts.len(), 0, 0)],
             friction_reversals: 0,
             implicit_friction: (model.friction_integration
                 == crate::model::FrictionIntegration::Implicit)
                 .then(|| {
-                    friction::ImplicitFriction::new(4 * model.contacts.len(), model.dofs.len())
+                    friction::ImplicitFriction::new(
+                        pair_index(model.contacts.len(), 0, 0),
+                        model.dofs.len(),
+                    )
                 }),
             world,
             pipeline: PhysicsPipeline::new(),
@@ -343,10 +375,11 @@ impl Simulation {
             *g = ContactOutput::default();
         }
         self.contact_weights.fill(0.0);
-        if apply && let Some(solver) = self.implicit_friction.as_mut() {
-            for p in solver.pairs.iter_mut() {
-                p.active = false;
-            }
+        // Implicit friction is solved after all normal forces; the first step has no mass matrix
+        // from rapier yet and uses explicit friction.
+        let deferred = apply && self.steps > 0 && self.implicit_friction.is_some();
+        if deferred && let Some(solver) = self.implicit_friction.as_mut() {
+            solver.pairs.fill(None);
         }
         let v_t = self.model.friction_transition_velocity;
         for (ci, c) in self.model.contacts.iter().enumerate() {
@@ -378,30 +411,29 @@ impl Simulation {
                     ),
                 ];
                 for (k, (pen, props)) in tests.into_iter().enumerate() {
+                    let pair = pair_index(ci, e, k);
                     let (Some(pen), Some(props)) = (pen, props) else {
                         if apply {
-                            self.previous_friction[ci][e][k] = Vector3::zeros();
+                            self.previous_friction[pair] = Vector3::zeros();
                         }
                         continue;
                     };
                     let point = Point3::from(pen.point);
                     let v = self.point_velocity(c.body, &point);
-                    // The first step has no mass matrix from rapier yet: explicit friction.
-                    let implicit_now = apply && self.steps > 0;
-                    let f = match self.implicit_friction.as_mut().filter(|_| implicit_now) {
+                    let f = match self.implicit_friction.as_mut().filter(|_| deferred) {
                         // Normal force now, friction after the joint solve below.
                         Some(solver) => {
                             let vn = pen.normal * v.dot(&pen.normal);
                             let f = contact::contact_force(props, radius, &pen, &vn, v_t);
-                            solver.pairs[(ci * 2 + e) * 2 + k] = friction::Pair {
-                                active: true,
+                            solver.pairs[pair] = Some(friction::Pair {
                                 body: c.body,
+                                group: c.group,
                                 point: pen.point,
                                 normal: pen.normal,
                                 normal_force: f.dot(&pen.normal).max(0.0),
                                 velocity: v - vn,
-                                props: Some(*props),
-                            };
+                                props: *props,
+                            });
                             f
                         }
                         None => contact::contact_force(props, radius, &pen, &v, v_t),
@@ -413,27 +445,20 @@ impl Simulation {
                     g.torque += pen.point.cross(&f);
                     self.contact_weights[c.group] += fn_;
                     if apply {
-                        let friction = f - pen.normal * f.dot(&pen.normal);
-                        let previous = &mut self.previous_friction[ci][e][k];
-                        if self.implicit_friction.is_none()
-                            && friction.dot(previous) < 0.0
-                            && friction.norm() > REVERSAL_FORCE_THRESHOLD
-                            && previous.norm() > REVERSAL_FORCE_THRESHOLD
-                        {
-                            self.friction_reversals += 1;
-                        }
-                        if self.implicit_friction.is_none() {
-                            *previous = friction;
+                        if !deferred {
+                            record_friction(
+                                &mut self.previous_friction[pair],
+                                f - pen.normal * f.dot(&pen.normal),
+                                &mut self.friction_reversals,
+                            );
                         }
                         let rb = &mut self.world.bodies[self.world.handles[c.body]];
-                        let arm = pen.point - pose.translation.vector;
-                        rb.add_force(to_glam(&f), false);
-                        rb.add_torque(to_glam(&arm.cross(&f)), false);
+                        add_force_at(rb, &pose.translation.vector, &pen.point, &f);
                     }
                 }
             }
         }
-        if apply && self.steps > 0 {
+        if deferred {
             self.apply_implicit_friction();
         }
         for (g, &w) in self.state.contacts.iter_mut().zip(&self.contact_weights) {
@@ -463,27 +488,25 @@ impl Simulation {
             self.model.friction_transition_velocity,
         );
         for (i, pair) in solver.pairs.iter().enumerate() {
-            if !pair.active {
+            let Some(pair) = pair else {
                 continue;
-            }
+            };
             let f = solver.forces[i];
-            let (ci, e, k) = (i / 4, (i / 2) % 2, i % 2);
-            let body = self.model.contacts[ci].body;
-            let g = &mut self.state.contacts[self.model.contacts[ci].group];
+            let g = &mut self.state.contacts[pair.group];
             g.force += f;
             g.torque += pair.point.cross(&f);
-            let previous = &mut self.previous_friction[ci][e][k];
-            if f.dot(previous) < 0.0
-                && f.norm() > REVERSAL_FORCE_THRESHOLD
-                && previous.norm() > REVERSAL_FORCE_THRESHOLD
-            {
-                self.friction_reversals += 1;
-            }
-            *previous = f;
-            let rb = &mut self.world.bodies[self.world.handles[body]];
-            let arm = pair.point - self.state.body_poses[body].translation.vector;
-            rb.add_force(to_glam(&f), false);
-            rb.add_torque(to_glam(&arm.cross(&f)), false);
+            record_friction(
+                &mut self.previous_friction[i],
+                f,
+                &mut self.friction_reversals,
+            );
+            let rb = &mut self.world.bodies[self.world.handles[pair.body]];
+            add_force_at(
+                rb,
+                &self.state.body_poses[pair.body].translation.vector,
+                &pair.point,
+                &f,
+            );
         }
     }
 
