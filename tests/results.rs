@@ -1,21 +1,38 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
-//! bit-exactly, for the baseline and for the prosthesis model.
+//! bit-exactly, for the baseline and for the prosthesis model, and a continuation step stands.
 
 mod common;
 
+use sts_opt::analysis::column;
+use sts_opt::output::read_table;
+
+/// Runs `sts-opt eval PAR [--scenario S] --out OUT` and returns what it printed.
+fn eval(
+    par: &std::path::Path,
+    scenario: Option<&std::path::Path>,
+    out: &std::path::Path,
+) -> String {
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"));
+    command.arg("eval").arg(par);
+    if let Some(scenario) = scenario {
+        command.arg("--scenario").arg(scenario);
+    }
+    let output = command.arg("--out").arg(out).output().unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    String::from_utf8_lossy(&output.stdout).to_string()
+}
+
 fn eval_reproduces(name: &str) {
     let dir = common::path(&format!("results/{name}"));
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"))
-        .args(["eval", dir.join("best.par").to_str().unwrap(), "--out"])
-        .arg(std::env::temp_dir().join(format!("sts-opt-results-{name}-{}", std::process::id())))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let printed = eval(
+        &dir.join("best.par"),
+        None,
+        &std::env::temp_dir().join(format!("sts-opt-results-{name}-{}", std::process::id())),
     );
-    let printed = String::from_utf8_lossy(&out.stdout).to_string();
     let committed: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("score.json")).unwrap()).unwrap();
     let total = committed["total"].as_f64().unwrap();
@@ -44,17 +61,10 @@ fn continuation_step_3_reproduces_and_stands_on_both_feet() {
     let step = "3_muscles_50_knee";
     let dir = common::path(&format!("results/prosthesis/continuation/{step}"));
     let out_dir = std::env::temp_dir().join(format!("sts-opt-continuation-{}", std::process::id()));
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"))
-        .args(["eval", dir.join("best.par").to_str().unwrap(), "--scenario"])
-        .arg(common::path(&format!("scenarios/continuation/{step}.ron")))
-        .arg("--out")
-        .arg(&out_dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let printed = eval(
+        &dir.join("best.par"),
+        Some(&common::path(&format!("scenarios/continuation/{step}.ron"))),
+        &out_dir,
     );
     let history = std::fs::read_to_string(dir.join("history.csv")).unwrap();
     let best: f64 = history
@@ -66,35 +76,25 @@ fn continuation_step_3_reproduces_and_stands_on_both_feet() {
         .unwrap()
         .parse()
         .unwrap();
-    let printed = String::from_utf8_lossy(&out.stdout).to_string();
     assert!(
         printed.starts_with(&format!("score {best:?} (5.000 s simulated)")),
         "eval printed `{}`, history best {best:?}",
         printed.lines().next().unwrap_or("")
     );
-    let csv = std::fs::read_to_string(out_dir.join("trajectory.csv")).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let (time, pelvis, left, right) = (
-        column("time"),
-        column("pelvis_ty"),
-        column("foot_l_force_y"),
-        column("foot_r_force_y"),
-    );
-    let rows: Vec<Vec<f64>> = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
-    let standing: Vec<&Vec<f64>> = rows.iter().filter(|r| r[time] >= 4.5).collect();
+    let trajectory = read_table(&out_dir.join("trajectory.csv")).unwrap();
+    let series = |name: &str| column(&trajectory, name).unwrap();
+    let (time, pelvis) = (series("time"), series("pelvis_ty"));
+    let (left, right) = (series("foot_l_force_y"), series("foot_r_force_y"));
     assert!(
-        standing.iter().all(|r| r[pelvis] >= 0.88),
+        time.iter()
+            .zip(&pelvis)
+            .filter(|(t, _)| **t >= 4.5)
+            .all(|(_, p)| *p >= 0.88),
         "pelvis below 0.88 m after 4.5 s"
     );
-    let last = rows.last().unwrap();
+    let (left_end, right_end) = (*left.last().unwrap(), *right.last().unwrap());
     assert!(
-        last[left] > 150.0 && last[right] > 150.0,
-        "feet carry {} N (left) and {} N (right) at the end",
-        last[left],
-        last[right]
+        left_end > 150.0 && right_end > 150.0,
+        "feet carry {left_end} N (left) and {right_end} N (right) at the end"
     );
 }
