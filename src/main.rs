@@ -43,6 +43,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Print a scenario as the optimiser sees it: a `ScenarioPatch` resolved against its base
+    /// files, the overrides applied, paths absolute (the text a run records as scenario.ron),
+    /// then the number of free parameters and the scenario hash.
+    Resolve {
+        /// Scenario file (scenarios/*.ron), a complete scenario or a patch.
+        scenario: PathBuf,
+        /// Overrides of scenario settings, as for `run`.
+        overrides: Vec<String>,
+    },
     /// Simulate a model (or a scenario with its initial reflex controller) from the settled seated
     /// pose and write the trajectory as OpenSim .sto and CSV (time in s, DoFs in rad/m, then
     /// speeds, COM, bodies, muscles, contacts, torques).
@@ -980,6 +989,18 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 print!("{}", sts_opt::inspect::to_text(&report));
             }
+        }
+        Command::Resolve {
+            scenario,
+            overrides,
+        } => {
+            let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+            println!("{}", s.resolved_text());
+            println!(
+                "// {} free parameters, scenario hash {:016x}",
+                s.params.len(),
+                s.hash
+            );
         }
         Command::Simulate {
             model,

@@ -202,6 +202,37 @@ pub struct ScenarioSpec {
     pub optimizer: OptimizerSpec,
 }
 
+/// A scenario file holds either a complete scenario or a patch on another scenario file.
+#[derive(Debug, Clone, Deserialize)]
+enum ScenarioFile {
+    /// A complete scenario.
+    Scenario(Box<ScenarioSpec>),
+    /// Changes to the scenario in another file.
+    ScenarioPatch(ScenarioPatch),
+}
+
+/// A scenario written as the changes to a base scenario (a step of a continuation, a variant of
+/// a study): `set` replaces settings by path, as `key=value` overrides do (`optimizer.population`,
+/// `objective.ranges.prosthetic_knee_straight.weight`), in sorted path order, so that a whole
+/// group is replaced before a path inside it; then `append` adds items to lists
+/// (`controller.vestibular`). Paths set here (`model`, `optimizer.init_file`) are relative to
+/// this file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioPatch {
+    /// Base scenario file, relative to this file (itself a scenario or a patch).
+    pub base: String,
+    /// Settings replaced, by path.
+    #[serde(default)]
+    pub set: std::collections::BTreeMap<String, ron::Value>,
+    /// Items appended to lists, by the path of the list.
+    #[serde(default)]
+    pub append: std::collections::BTreeMap<String, Vec<ron::Value>>,
+}
+
+/// How many base files a patch may stack on (more is taken for a cycle).
+const MAX_PATCH_DEPTH: usize = 32;
+
 /// The file names a scenario with a position (parse error) or a named item (semantic error).
 #[derive(Debug, Clone, thiserror::Error)]
 #[error("{file}:{line}:{column}: error: {message}")]
@@ -278,12 +309,23 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// Applies `path=value` to the scenario as a JSON tree (settings by name, list items by index).
+/// Applies `path=value` to the scenario as a JSON tree (settings by name, list items by index
+/// or by their `name`).
 fn apply_override(
     root: &mut serde_json::Value,
     path: &str,
     value: serde_json::Value,
 ) -> Result<(), String> {
+    *lookup(root, path)? = value;
+    Ok(())
+}
+
+/// The node at `path` in the scenario's JSON tree: settings by name, list items by index or by
+/// their `name` (`objective.ranges.ankle_angle`).
+fn lookup<'a>(
+    root: &'a mut serde_json::Value,
+    path: &str,
+) -> Result<&'a mut serde_json::Value, String> {
     let mut node = root;
     for (depth, key) in path.split('.').enumerate() {
         let here = path.split('.').take(depth).collect::<Vec<_>>().join(".");
@@ -302,9 +344,15 @@ fn apply_override(
             }
             serde_json::Value::Array(items) => {
                 let len = items.len();
-                let i: usize = key
-                    .parse()
-                    .map_err(|_| format!("{here} is a list: use an index, not `{key}`"))?;
+                let i = match key.parse::<usize>() {
+                    Ok(i) => i,
+                    Err(_) => items
+                        .iter()
+                        .position(|item| item.get("name").and_then(|n| n.as_str()) == Some(key))
+                        .ok_or_else(|| {
+                            format!("{here} is a list with no item named `{key}` (use an index or a name)")
+                        })?,
+                };
                 items
                     .get_mut(i)
                     .ok_or_else(|| format!("index {i} is past the end of {here} ({len} items)"))?
@@ -312,8 +360,88 @@ fn apply_override(
             _ => return Err(format!("{here} is a value, not a group of settings")),
         };
     }
-    *node = value;
-    Ok(())
+    Ok(node)
+}
+
+/// Makes the model and init-file paths absolute (relative ones are relative to `file`'s folder),
+/// so that the resolved scenario a run records works from its own folder.
+fn make_paths_absolute(spec: &mut ScenarioSpec, file: &Path) {
+    let dir = file.parent().unwrap_or(Path::new("."));
+    let absolute = |rel: &str| -> String {
+        let p = dir.join(rel);
+        std::fs::canonicalize(&p).unwrap_or(p).display().to_string()
+    };
+    spec.model = absolute(&spec.model);
+    if let Some(init) = spec.optimizer.init_file.take() {
+        spec.optimizer.init_file = Some(absolute(&init));
+    }
+}
+
+/// Parses a scenario file (`text` read from `path`), resolving a `ScenarioPatch` against its
+/// base files; `depth` counts the patches stacked so far.
+fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, ScenarioError> {
+    let fail = |needle: &str, message: String| {
+        let (line, column) = position(text, needle);
+        ScenarioError {
+            file: path.to_path_buf(),
+            line,
+            column,
+            message,
+        }
+    };
+    let file: ScenarioFile = ron_options().from_str(text).map_err(|e| ScenarioError {
+        file: path.to_path_buf(),
+        line: e.span.start.line,
+        column: e.span.start.col,
+        message: format!(
+            "{} (expected a `Scenario(...)` as in scenarios/baseline.ron or a \
+             `ScenarioPatch(...)` as in scenarios/continuation/)",
+            e.code
+        ),
+    })?;
+    let patch = match file {
+        ScenarioFile::Scenario(mut spec) => {
+            make_paths_absolute(&mut spec, path);
+            return Ok(*spec);
+        }
+        ScenarioFile::ScenarioPatch(patch) => patch,
+    };
+    if depth >= MAX_PATCH_DEPTH {
+        return Err(fail(
+            &patch.base,
+            format!("more than {MAX_PATCH_DEPTH} stacked patches: do the bases form a cycle?"),
+        ));
+    }
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(&patch.base);
+    let base_text = std::fs::read_to_string(&base_path).map_err(|e| {
+        fail(
+            &patch.base,
+            format!("cannot read base scenario `{}`: {e}", base_path.display()),
+        )
+    })?;
+    let base = read_spec(&base_path, &base_text, depth + 1)?;
+    let mut tree = serde_json::to_value(&base).map_err(|e| fail("", e.to_string()))?;
+    for (key, value) in &patch.set {
+        let v = serde_json::to_value(value).map_err(|e| fail(key, format!("`{key}`: {e}")))?;
+        apply_override(&mut tree, key, v).map_err(|m| fail(key, format!("set `{key}`: {m}")))?;
+    }
+    for (key, items) in &patch.append {
+        let list = lookup(&mut tree, key).map_err(|m| fail(key, format!("append `{key}`: {m}")))?;
+        let serde_json::Value::Array(list) = list else {
+            return Err(fail(key, format!("append `{key}`: not a list")));
+        };
+        for item in items {
+            list.push(serde_json::to_value(item).map_err(|e| fail(key, e.to_string()))?);
+        }
+    }
+    let mut spec: ScenarioSpec = serde_json::from_value(tree).map_err(|e| {
+        fail(
+            "",
+            format!("after the patch on `{}`: {e}", base_path.display()),
+        )
+    })?;
+    make_paths_absolute(&mut spec, path);
+    Ok(spec)
 }
 
 /// Loads a scenario file, applies `key=value` overrides, loads its model and resolves everything.
@@ -333,15 +461,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
             message,
         }
     };
-    let mut spec: ScenarioSpec = ron_options().from_str(&text).map_err(|e| ScenarioError {
-        file: path.to_path_buf(),
-        line: e.span.start.line,
-        column: e.span.start.col,
-        message: format!(
-            "{} (expected a scenario as in scenarios/baseline.ron)",
-            e.code
-        ),
-    })?;
+    let mut spec = read_spec(path, &text, 0)?;
     if !overrides.is_empty() {
         let mut tree = serde_json::to_value(&spec).map_err(|e| fail("", e.to_string()))?;
         for o in overrides {
@@ -361,17 +481,9 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         }
         spec = serde_json::from_value(tree)
             .map_err(|e| fail("", format!("after overrides {overrides:?}: {e}")))?;
+        make_paths_absolute(&mut spec, path);
     }
     let dir = path.parent().unwrap_or(Path::new("."));
-    // Paths become absolute so that the resolved scenario a run records works from its folder.
-    let absolute = |rel: &str| -> String {
-        let p = dir.join(rel);
-        std::fs::canonicalize(&p).unwrap_or(p).display().to_string()
-    };
-    spec.model = absolute(&spec.model);
-    if let Some(init) = spec.optimizer.init_file.take() {
-        spec.optimizer.init_file = Some(absolute(&init));
-    }
     let model_path = PathBuf::from(&spec.model);
     let loaded = load_model(&model_path).map_err(|e| {
         fail(

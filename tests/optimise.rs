@@ -178,6 +178,112 @@ fn overrides_change_settings_and_reject_unknown_keys() {
     assert!(e.message.contains("no setting `tsak`"), "{e}");
 }
 
+/// Writes `patch` (a `ScenarioPatch`; `BASE` stands for the absolute path of
+/// scenarios/baseline.ron) as p.ron into a fresh temporary folder, with the baseline's best.par
+/// beside it as start.par, and loads it.
+fn load_patch(name: &str, patch: &str) -> Result<Scenario, sts_opt::scenario::ScenarioError> {
+    let d = tmp(name);
+    let base = common::path("scenarios/baseline.ron").display().to_string();
+    std::fs::write(d.join("p.ron"), patch.replace("BASE", &base)).unwrap();
+    std::fs::copy(
+        common::path("results/baseline/best.par"),
+        d.join("start.par"),
+    )
+    .unwrap();
+    load_scenario(&d.join("p.ron"), &[])
+}
+
+#[test]
+fn a_scenario_patch_sets_by_path_and_name_and_appends_to_lists() {
+    let base = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
+    let s = load_patch(
+        "patch",
+        r#"ScenarioPatch(
+    base: "BASE",
+    set: {
+        "name": "patched",
+        "optimizer.population": 12,
+        "optimizer.init_file": "start.par",
+        "objective.ranges.ankle_angle.weight": 3.5,
+        "controller.muscle_reflexes.0.delay": 0.02,
+    },
+    append: {
+        "controller.vestibular": [
+            (target: "soleus_r", dof: "pelvis_tx", delay: 0.05, P0: (0.3, 0.01, -1, 1), KP: (0, 0.1, -5, 5), KV: (0, 0.1, -5, 5)),
+        ],
+    },
+)"#,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(s.spec.name, "patched");
+    assert_eq!(s.spec.optimizer.population, Some(12));
+    assert_eq!(s.spec.controller.muscle_reflexes[0].delay, 0.02);
+    let weight = |sc: &Scenario| {
+        sc.spec
+            .objective
+            .ranges
+            .iter()
+            .find(|r| r.name == "ankle_angle")
+            .map(|r| r.weight)
+    };
+    assert_eq!(weight(&s), Some(3.5));
+    assert_ne!(weight(&base), Some(3.5));
+    // The init file set by the patch is found beside the patch, and all its names match.
+    let init = s.spec.optimizer.init_file.clone().unwrap_or_default();
+    assert!(
+        init.ends_with("start.par") && init.contains("sts-opt-optimise"),
+        "{init}"
+    );
+    assert!(s.unmatched_init.is_empty(), "{:?}", s.unmatched_init);
+    // The appended reflex adds P0, KP and KV for both phases; the rest comes from the base.
+    assert_eq!(
+        s.spec.controller.vestibular.len(),
+        base.spec.controller.vestibular.len() + 1
+    );
+    assert_eq!(s.params.len(), base.params.len() + 6);
+    assert_eq!(s.spec.model, base.spec.model);
+    assert_eq!(s.spec.objective.duration, base.spec.objective.duration);
+}
+
+#[test]
+fn bad_scenario_patches_are_located_errors() {
+    let unknown = load_patch(
+        "patch-unknown",
+        "ScenarioPatch(\n    base: \"BASE\",\n    set: {\n        \"optimizer.populaton\": 12,\n    },\n)",
+    )
+    .unwrap_err();
+    assert!(
+        unknown.message.contains("no setting `populaton`") && unknown.line == 4,
+        "{unknown}"
+    );
+    let no_item = load_patch(
+        "patch-item",
+        r#"ScenarioPatch(base: "BASE", set: { "objective.ranges.ankle.weight": 1 })"#,
+    )
+    .unwrap_err();
+    assert!(
+        no_item.message.contains("no item named `ankle`"),
+        "{no_item}"
+    );
+    let not_list = load_patch(
+        "patch-list",
+        r#"ScenarioPatch(base: "BASE", append: { "objective.task": [1] })"#,
+    )
+    .unwrap_err();
+    assert!(not_list.message.contains("not a list"), "{not_list}");
+    let d = tmp("patch-cycle");
+    std::fs::write(d.join("a.ron"), r#"ScenarioPatch(base: "b.ron")"#).unwrap();
+    std::fs::write(d.join("b.ron"), r#"ScenarioPatch(base: "a.ron")"#).unwrap();
+    let cycle = load_scenario(&d.join("a.ron"), &[]).unwrap_err();
+    assert!(cycle.message.contains("cycle"), "{cycle}");
+    let missing = load_patch("patch-missing", r#"ScenarioPatch(base: "nowhere.ron")"#).unwrap_err();
+    assert!(
+        missing.message.contains("cannot read base scenario")
+            && missing.to_string().contains("p.ron:1:"),
+        "{missing}"
+    );
+}
+
 /// Controller output for a synthetic state history in which `set` changes the state at `t_step`.
 fn response(
     layout: &ControllerLayout,
