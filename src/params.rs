@@ -167,14 +167,24 @@ impl ParameterSpace {
     /// value: the best individual) and std; std 0 locks. Means are clamped into the bounds.
     /// A parameter the file does not name exactly takes the entry of its side-less name
     /// (`phase1.vasti_r.KL` ← `phase1.vasti.KL`), so a symmetric result initialises both sides of
-    /// an asymmetric scenario. Returns the file's names that match no parameter.
+    /// an asymmetric scenario; a standing-phase gain the file lacks takes its phase-2 entry
+    /// (`phase3.vasti_r.KL` ← `phase2.vasti_r.KL`), so that a two-phase result starts a
+    /// three-phase controller with the same behaviour. Returns the file's names that match no
+    /// parameter.
     pub fn apply_init(&mut self, file: &ParFile, use_values: bool) -> Vec<String> {
         let mut used = vec![false; file.entries.len()];
-        for p in &mut self.params {
-            let exact = file.entries.iter().position(|e| e.name == p.name);
-            let found = exact.or_else(|| {
-                let stem = sideless(&p.name);
+        let find = |name: &str| {
+            let exact = file.entries.iter().position(|e| e.name == name);
+            exact.or_else(|| {
+                let stem = sideless(name);
                 file.entries.iter().position(|e| e.name == stem)
+            })
+        };
+        for p in &mut self.params {
+            let found = find(&p.name).or_else(|| {
+                p.name
+                    .strip_prefix("phase3.")
+                    .and_then(|rest| find(&format!("phase2.{rest}")))
             });
             if let Some(k) = found {
                 let e = &file.entries[k];

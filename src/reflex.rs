@@ -1,6 +1,8 @@
 //! The two-phase reflex controller (methods §4): constant excitation, delayed monosynaptic and
 //! antagonist length/velocity/force feedback, vestibular pelvis-tilt feedback, and trunk PD torques
-//! on the lumbar and thorax orientation. Phase 1 runs until the transition time, phase 2 after.
+//! on the lumbar and thorax orientation. Phase 1 runs until the transition time, phase 2 after;
+//! a scenario may add a third phase (standing) from a second transition time, with its own gains,
+//! so that the gains that lift the body need not also balance it.
 //!
 //! [`ControllerLayout`] is resolved once per scenario (which reflexes exist, their sensor channels,
 //! delays and parameter indices); [`ControllerLayout::bind`] turns a parameter vector into a
@@ -28,8 +30,13 @@ pub enum Gain {
     P0,
 }
 
-/// A gain's parameter index per phase (None: the gain is absent and contributes nothing).
-pub type PhaseIndices = [Option<usize>; 2];
+/// How many controller phases there can be: rising (1), extension (2) and, where the scenario
+/// has a `standing_transition`, standing (3).
+pub const MAX_PHASES: usize = 3;
+
+/// A gain's parameter index per phase (None: the gain is absent, or the phase is, and contributes
+/// nothing).
+pub type PhaseIndices = [Option<usize>; MAX_PHASES];
 
 /// A resolved muscle reflex: target muscle, source muscle, delay, and parameters.
 #[derive(Debug, Clone)]
@@ -87,8 +94,10 @@ pub struct TrunkLayout {
 /// Everything needed to build a controller from a parameter vector.
 #[derive(Debug, Clone)]
 pub struct ControllerLayout {
-    /// Parameter index of the phase transition time (s).
+    /// Parameter index of the phase 1 → 2 transition time (s).
     pub transition: usize,
+    /// Parameter index of the phase 2 → 3 (standing) transition time (s); None: two phases.
+    pub standing_transition: Option<usize>,
     /// L0 of the length feedback.
     pub length_offset: f64,
     /// C0 parameter per muscle per phase.
@@ -173,11 +182,13 @@ impl SensorHistory {
 #[derive(Debug, Clone)]
 pub struct ReflexController {
     transition: f64,
+    /// Start of phase 3 (s); infinite without one.
+    standing_transition: f64,
     length_offset: f64,
-    c0: [Vec<f64>; 2],
-    muscle: Vec<(usize, usize, f64, [MonoGains; 2])>,
-    vestibular: Vec<(usize, usize, f64, [PdGains; 2])>,
-    trunk: Vec<(usize, usize, usize, f64, [PdGains; 2])>,
+    c0: [Vec<f64>; MAX_PHASES],
+    muscle: Vec<(usize, usize, f64, [MonoGains; MAX_PHASES])>,
+    vestibular: Vec<(usize, usize, f64, [PdGains; MAX_PHASES])>,
+    trunk: Vec<(usize, usize, usize, f64, [PdGains; MAX_PHASES])>,
     optimal_lengths: Vec<f64>,
     max_forces: Vec<f64>,
     vestibular_dofs: Vec<usize>,
@@ -193,12 +204,12 @@ impl ControllerLayout {
     /// Binds parameter values `x` into a controller for `model` (sensor spacing = the time step).
     pub fn bind(&self, model: &Model, x: &[f64]) -> ReflexController {
         let n = model.muscles.len();
-        let c0 = [0, 1].map(|p| (0..n).map(|m| get(x, &self.c0[m], p)).collect());
+        let c0 = [0, 1, 2].map(|p| (0..n).map(|m| get(x, &self.c0[m], p)).collect());
         let muscle = self
             .muscle_reflexes
             .iter()
             .map(|r| {
-                let g = [0, 1].map(|p| MonoGains {
+                let g = [0, 1, 2].map(|p| MonoGains {
                     kl: get(x, &r.kl, p),
                     kv: get(x, &r.kv, p),
                     kf: get(x, &r.kf, p),
@@ -218,7 +229,7 @@ impl ControllerLayout {
                         vestibular_dofs.push(v.dof);
                         vestibular_dofs.len() - 1
                     });
-                let g = [0, 1].map(|p| PdGains {
+                let g = [0, 1, 2].map(|p| PdGains {
                     p0: get(x, &v.p0, p),
                     kp: get(x, &v.kp, p),
                     kv: get(x, &v.kv, p),
@@ -230,7 +241,7 @@ impl ControllerLayout {
             .trunk
             .iter()
             .map(|t| {
-                let g = [0, 1].map(|p| PdGains {
+                let g = [0, 1, 2].map(|p| PdGains {
                     p0: get(x, &t.p0, p),
                     kp: get(x, &t.kp, p),
                     kv: get(x, &t.kv, p),
@@ -248,6 +259,7 @@ impl ControllerLayout {
             .fold(0.0, f64::max);
         ReflexController {
             transition: x[self.transition],
+            standing_transition: self.standing_transition.map_or(f64::INFINITY, |i| x[i]),
             length_offset: self.length_offset,
             c0,
             muscle,
@@ -280,9 +292,15 @@ fn body_orientation(state: &SimState, body: usize) -> ([f64; 3], [f64; 3]) {
 }
 
 impl ReflexController {
-    /// The phase (0 or 1) at time `t` s.
+    /// The phase (0, 1, or 2 for the standing phase) at time `t` s.
     pub fn phase(&self, t: f64) -> usize {
-        usize::from(t >= self.transition)
+        if t < self.transition {
+            0
+        } else if t < self.standing_transition {
+            1
+        } else {
+            2
+        }
     }
 
     fn record_sensors(&mut self, state: &SimState) {

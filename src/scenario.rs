@@ -7,7 +7,7 @@ use crate::model::load::{load_model, ron_options};
 use crate::objective::{Measures, ObjectiveSpec};
 use crate::params::{ParamInit, ParameterSpace};
 use crate::reflex::{
-    ControllerLayout, MuscleReflexLayout, PhaseIndices, TrunkLayout, VestibularLayout,
+    ControllerLayout, MAX_PHASES, MuscleReflexLayout, PhaseIndices, TrunkLayout, VestibularLayout,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -102,6 +102,11 @@ pub struct ControllerSpec {
     pub symmetric: bool,
     /// Phase 1 → 2 transition time (s).
     pub transition: ParamInit,
+    /// Phase 2 → 3 transition time (s): the start of a standing phase with its own gains
+    /// (`phase3.*`, initialised from the `phase2.*` entries of an init file that has no phase 3).
+    /// Absent: the thesis's two phases.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub standing_transition: Option<ParamInit>,
     /// L0 of the length feedback.
     #[serde(default = "one")]
     pub length_offset: f64,
@@ -316,17 +321,21 @@ fn apply_override(
     path: &str,
     value: serde_json::Value,
 ) -> Result<(), String> {
-    *lookup(root, path)? = value;
+    *lookup(root, path, true)? = value;
     Ok(())
 }
 
 /// The node at `path` in the scenario's JSON tree: settings by name, list items by index or by
-/// their `name` (`objective.ranges.ankle_angle`).
+/// their `name` (`objective.ranges.ankle_angle`). With `create_last`, a last key the tree lacks
+/// is added (an optional setting the file left out; deserialising the tree then rejects a key
+/// that is no setting).
 fn lookup<'a>(
     root: &'a mut serde_json::Value,
     path: &str,
+    create_last: bool,
 ) -> Result<&'a mut serde_json::Value, String> {
     let mut node = root;
+    let last = path.split('.').count() - 1;
     for (depth, key) in path.split('.').enumerate() {
         let here = path.split('.').take(depth).collect::<Vec<_>>().join(".");
         let here = if here.is_empty() {
@@ -336,6 +345,9 @@ fn lookup<'a>(
         };
         node = match node {
             serde_json::Value::Object(map) => {
+                if create_last && depth == last {
+                    map.entry(key).or_insert(serde_json::Value::Null);
+                }
                 if !map.contains_key(key) {
                     let known = map.keys().cloned().collect::<Vec<_>>().join(", ");
                     return Err(format!("{here} has no setting `{key}` (known: {known})"));
@@ -424,9 +436,12 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
     for (key, value) in &patch.set {
         let v = serde_json::to_value(value).map_err(|e| fail(key, format!("`{key}`: {e}")))?;
         apply_override(&mut tree, key, v).map_err(|m| fail(key, format!("set `{key}`: {m}")))?;
+        serde_json::from_value::<ScenarioSpec>(tree.clone())
+            .map_err(|e| fail(key, format!("set `{key}`: {e}")))?;
     }
     for (key, items) in &patch.append {
-        let list = lookup(&mut tree, key).map_err(|m| fail(key, format!("append `{key}`: {m}")))?;
+        let list =
+            lookup(&mut tree, key, false).map_err(|m| fail(key, format!("append `{key}`: {m}")))?;
         let serde_json::Value::Array(list) = list else {
             return Err(fail(key, format!("append `{key}`: not a list")));
         };
@@ -599,6 +614,11 @@ fn build_parameters(
             })
         };
     let transition = add(&mut space, "transition".into(), c.transition)?;
+    let standing_transition = match c.standing_transition {
+        Some(init) => Some(add(&mut space, "standing_transition".into(), init)?),
+        None => None,
+    };
+    let phases = if standing_transition.is_some() { 3 } else { 2 };
     let muscle = |n: &str| {
         model.muscle_index(n).ok_or_else(|| {
             (
@@ -616,7 +636,7 @@ fn build_parameters(
             )
         })
     };
-    let mut c0 = vec![[None, None]; model.muscles.len()];
+    let mut c0 = vec![[None; MAX_PHASES]; model.muscles.len()];
     let mut reflexes = Vec::new();
     let per_phase = |space: &mut ParameterSpace,
                      add: &mut AddParam,
@@ -624,9 +644,9 @@ fn build_parameters(
                      gain: &str,
                      init: Option<ParamInit>|
      -> Result<PhaseIndices, Problem> {
-        let mut out = [None, None];
+        let mut out = [None; MAX_PHASES];
         if let Some(init) = init {
-            for (p, slot) in out.iter_mut().enumerate() {
+            for (p, slot) in out.iter_mut().take(phases).enumerate() {
                 *slot = Some(add(space, format!("phase{}.{stem}.{gain}", p + 1), init)?);
             }
         }
@@ -759,6 +779,7 @@ fn build_parameters(
     }
     let layout = ControllerLayout {
         transition,
+        standing_transition,
         length_offset: c.length_offset,
         c0,
         muscle_reflexes: reflexes,

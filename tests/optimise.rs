@@ -253,7 +253,7 @@ fn bad_scenario_patches_are_located_errors() {
     )
     .unwrap_err();
     assert!(
-        unknown.message.contains("no setting `populaton`") && unknown.line == 4,
+        unknown.message.contains("unknown field `populaton`") && unknown.line == 4,
         "{unknown}"
     );
     let no_item = load_patch(
@@ -335,16 +335,17 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
     let x = [10.0, 1.0, 0.0, 0.0, 2.0];
     let vest = ControllerLayout {
         transition: 0,
+        standing_transition: None,
         length_offset: 1.0,
-        c0: vec![[None, None]; n],
+        c0: vec![[None; 3]; n],
         muscle_reflexes: vec![],
         vestibular: vec![VestibularLayout {
             target: 0,
             dof: tilt,
             delay: 0.045,
-            p0: [Some(2), Some(2)],
-            kp: [Some(1), Some(1)],
-            kv: [Some(3), Some(3)],
+            p0: [Some(2), Some(2), None],
+            kp: [Some(1), Some(1), None],
+            kv: [Some(3), Some(3), None],
         }],
         trunk: vec![],
     };
@@ -365,9 +366,9 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
             target: 0,
             source: 5,
             delay: 0.020,
-            kl: [None, None],
-            kv: [None, None],
-            kf: [Some(4), Some(4)],
+            kl: [None; 3],
+            kv: [None; 3],
+            kf: [Some(4), Some(4), None],
         }],
         ..vest.clone()
     };
@@ -386,21 +387,103 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
 }
 
 #[test]
-fn the_phase_switches_at_the_transition_time() {
+fn the_phase_switches_at_the_transition_times() {
     let m = common::model("scenarios/models/baseline.ron");
-    let mut c0 = vec![[None, None]; m.muscles.len()];
-    c0[0] = [Some(1), Some(2)];
-    let layout = ControllerLayout {
+    let mut c0 = vec![[None; 3]; m.muscles.len()];
+    c0[0] = [Some(1), Some(2), Some(4)];
+    let two = ControllerLayout {
         transition: 0,
+        standing_transition: None,
         length_offset: 1.0,
         c0,
         muscle_reflexes: vec![],
         vestibular: vec![],
         trunk: vec![],
     };
-    let r = response(&layout, &[0.1, 0.2, 0.7], 1.0, |_| ());
+    // x: [transition, phase-1 C0, phase-2 C0, standing transition, phase-3 C0]
+    let x = [0.1, 0.2, 0.7, 0.15, 0.4];
+    let r = response(&two, &x, 1.0, |_| ());
     assert_eq!(at(&r, 0.0995), 0.2);
     assert_eq!(at(&r, 0.1), 0.7, "phase 2 from t = transition");
+    assert_eq!(
+        at(&r, 0.19),
+        0.7,
+        "no phase 3 without a standing transition"
+    );
+    let three = ControllerLayout {
+        standing_transition: Some(3),
+        ..two
+    };
+    let r = response(&three, &x, 1.0, |_| ());
+    assert_eq!(at(&r, 0.0995), 0.2);
+    assert_eq!(at(&r, 0.1495), 0.7);
+    assert_eq!(at(&r, 0.15), 0.4, "phase 3 from t = standing transition");
+}
+
+#[test]
+fn a_standing_phase_starts_as_a_copy_of_phase_2() {
+    let short = ["objective.duration=1.2".to_string()];
+    let two = load_scenario(&common::path("scenarios/baseline.ron"), &short).unwrap();
+    let three = load_patch(
+        "standing",
+        r#"ScenarioPatch(
+    base: "BASE",
+    set: {
+        "controller.standing_transition": (0.9, 0.05, 0.5, 3),
+        "optimizer.init_file": "start.par",
+        "optimizer.init_use_values": true,
+    },
+)"#,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let three = load_scenario(&three.path, &short).unwrap();
+    let phase3 = three
+        .params
+        .params
+        .iter()
+        .filter(|p| p.name.starts_with("phase3."))
+        .count();
+    let phase2 = two
+        .params
+        .params
+        .iter()
+        .filter(|p| p.name.starts_with("phase2."))
+        .count();
+    assert_eq!(phase3, phase2);
+    assert_eq!(three.params.len(), two.params.len() + phase2 + 1);
+    for p in three
+        .params
+        .params
+        .iter()
+        .filter(|p| p.name.starts_with("phase3."))
+    {
+        let twin = three
+            .params
+            .index(&p.name.replacen("phase3.", "phase2.", 1));
+        let twin = &three.params.params[twin.expect("phase-2 twin")];
+        assert_eq!((p.mean, p.std), (twin.mean, twin.std), "{}", p.name);
+    }
+    // The baseline's best, run by both controllers: phase 3 from 0.9 s with phase 2's gains
+    // behaves exactly as phase 2 does.
+    let par = ParFile::parse(
+        &std::fs::read_to_string(common::path("results/baseline/best.par")).unwrap(),
+        "best.par",
+    )
+    .unwrap();
+    let (x2, _) = two.params.values_from(&par);
+    let x3 = three.params.means();
+    let s2 = Evaluator::new(two).evaluate(&x2);
+    let st = three.params.index("standing_transition").unwrap();
+    let c0 = three.params.index("phase3.vasti.C0").unwrap();
+    let ev = Evaluator::new(three);
+    let s3 = ev.evaluate(&x3);
+    assert_eq!(s2.total.to_bits(), s3.total.to_bits());
+    // A changed phase-3 gain changes the result, unless phase 3 starts after the end.
+    let mut x = x3.clone();
+    x[c0] += 0.3;
+    assert_ne!(ev.evaluate(&x).total, s2.total);
+    x[st] = 3.0;
+    assert_eq!(ev.evaluate(&x).total.to_bits(), s2.total.to_bits());
 }
 
 fn objective() -> ObjectiveSpec {
