@@ -433,20 +433,23 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
     })?;
     let base = read_spec(&base_path, &base_text, depth + 1)?;
     let mut tree = serde_json::to_value(&base).map_err(|e| fail("", e.to_string()))?;
+    // Errors point at the quoted path in the patch file.
     for (key, value) in &patch.set {
-        let v = serde_json::to_value(value).map_err(|e| fail(key, format!("`{key}`: {e}")))?;
-        apply_override(&mut tree, key, v).map_err(|m| fail(key, format!("set `{key}`: {m}")))?;
+        let at = format!("\"{key}\"");
+        let v = serde_json::to_value(value).map_err(|e| fail(&at, format!("`{key}`: {e}")))?;
+        apply_override(&mut tree, key, v).map_err(|m| fail(&at, format!("set `{key}`: {m}")))?;
         serde_json::from_value::<ScenarioSpec>(tree.clone())
-            .map_err(|e| fail(key, format!("set `{key}`: {e}")))?;
+            .map_err(|e| fail(&at, format!("set `{key}`: {e}")))?;
     }
     for (key, items) in &patch.append {
+        let at = format!("\"{key}\"");
         let list =
-            lookup(&mut tree, key, false).map_err(|m| fail(key, format!("append `{key}`: {m}")))?;
+            lookup(&mut tree, key, false).map_err(|m| fail(&at, format!("append `{key}`: {m}")))?;
         let serde_json::Value::Array(list) = list else {
-            return Err(fail(key, format!("append `{key}`: not a list")));
+            return Err(fail(&at, format!("append `{key}`: not a list")));
         };
         for item in items {
-            list.push(serde_json::to_value(item).map_err(|e| fail(key, e.to_string()))?);
+            list.push(serde_json::to_value(item).map_err(|e| fail(&at, e.to_string()))?);
         }
     }
     let mut spec: ScenarioSpec = serde_json::from_value(tree).map_err(|e| {
