@@ -1,5 +1,5 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
-//! bit-exactly, for the baseline and for the prosthesis model, and a continuation step stands.
+//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3 and 12 stand.
 
 mod common;
 
@@ -56,11 +56,15 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score() {
 /// The continuation step that stands (README "Prosthesis: continuation"): the prosthesis
 /// segments with the left knee and ankle muscles at half strength rise and stand on both feet to
 /// the end, and `eval` reproduces the step's best score from its history.
-#[test]
-fn continuation_step_3_reproduces_and_stands_on_both_feet() {
-    let step = "3_muscles_50_knee";
+/// Re-simulates a continuation step's best with its scenario, checks that the printed score is
+/// the last best of its history bit for bit over the full 5 s, and returns the trajectory's
+/// columns by name.
+fn replay_step(step: &str) -> impl Fn(&str) -> Vec<f64> {
     let dir = common::path(&format!("results/prosthesis/continuation/{step}"));
-    let out_dir = std::env::temp_dir().join(format!("sts-opt-continuation-{}", std::process::id()));
+    let out_dir = std::env::temp_dir().join(format!(
+        "sts-opt-continuation-{step}-{}",
+        std::process::id()
+    ));
     let printed = eval(
         &dir.join("best.par"),
         Some(&common::path(&format!("scenarios/continuation/{step}.ron"))),
@@ -82,14 +86,25 @@ fn continuation_step_3_reproduces_and_stands_on_both_feet() {
         printed.lines().next().unwrap_or("")
     );
     let trajectory = read_table(&out_dir.join("trajectory.csv")).unwrap();
-    let series = |name: &str| column(&trajectory, name).unwrap();
+    move |name: &str| column(&trajectory, name).unwrap()
+}
+
+/// The values of `series` at the times in [from, to] s.
+fn window(time: &[f64], series: &[f64], from: f64, to: f64) -> Vec<f64> {
+    time.iter()
+        .zip(series)
+        .filter(|(t, _)| (from..=to).contains(*t))
+        .map(|(_, v)| *v)
+        .collect()
+}
+
+#[test]
+fn continuation_step_3_reproduces_and_stands_on_both_feet() {
+    let series = replay_step("3_muscles_50_knee");
     let (time, pelvis) = (series("time"), series("pelvis_ty"));
     let (left, right) = (series("foot_l_force_y"), series("foot_r_force_y"));
     assert!(
-        time.iter()
-            .zip(&pelvis)
-            .filter(|(t, _)| **t >= 4.5)
-            .all(|(_, p)| *p >= 0.88),
+        window(&time, &pelvis, 4.5, 5.0).iter().all(|p| *p >= 0.88),
         "pelvis below 0.88 m after 4.5 s"
     );
     let (left_end, right_end) = (*left.last().unwrap(), *right.last().unwrap());
@@ -97,4 +112,26 @@ fn continuation_step_3_reproduces_and_stands_on_both_feet() {
         left_end > 150.0 && right_end > 150.0,
         "feet carry {left_end} N (left) and {right_end} N (right) at the end"
     );
+}
+
+/// Step 12 (the standing phase, without the left knee and ankle muscles): upright from 2 to 4 s
+/// with the prosthetic knee straight and both feet loaded (its last second drifts, see README).
+#[test]
+fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
+    let series = replay_step("12_standing_phase");
+    let time = series("time");
+    let pelvis = window(&time, &series("pelvis_ty"), 2.0, 4.0);
+    assert!(
+        pelvis.iter().all(|p| *p >= 0.9),
+        "pelvis below 0.9 m between 2 and 4 s"
+    );
+    let knee = window(&time, &series("knee_angle_l"), 3.0, 4.0);
+    assert!(
+        knee.iter().all(|q| q.to_degrees() > -5.0),
+        "prosthetic knee flexed more than 5° between 3 and 4 s"
+    );
+    for foot in ["foot_l_force_y", "foot_r_force_y"] {
+        let load = window(&time, &series(foot), 2.5, 4.0);
+        assert!(load.iter().all(|f| *f > 150.0), "{foot} below 150 N");
+    }
 }
