@@ -1,5 +1,6 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
-//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3 and 12 stand.
+//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3 and 12
+//! reproduce and stand.
 
 mod common;
 
