@@ -1,6 +1,6 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
-//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3 and 12
-//! reproduce and stand.
+//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12 and
+//! 17 reproduce and stand.
 
 mod common;
 
@@ -134,5 +134,28 @@ fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
     for foot in ["foot_l_force_y", "foot_r_force_y"] {
         let load = window(&time, &series(foot), 2.5, 4.0);
         assert!(load.iter().all(|f| *f > 150.0), "{foot} below 150 N");
+    }
+}
+
+/// Step 17 (hamstrings_l re-attached to the femur, standing searched on step 16's rise): upright
+/// on a straight prosthetic knee with both feet loaded from 2.2 to 3.9 s (it sinks after 4.2 s,
+/// see README).
+#[test]
+fn continuation_step_17_reproduces_and_stands_with_the_hamstrings_reattached() {
+    let series = replay_step("17_hamstrings_standing");
+    let time = series("time");
+    let pelvis = window(&time, &series("pelvis_ty"), 2.2, 3.9);
+    assert!(
+        pelvis.iter().all(|p| *p >= 0.93),
+        "pelvis below 0.93 m between 2.2 and 3.9 s"
+    );
+    let knee = window(&time, &series("knee_angle_l"), 2.5, 3.9);
+    assert!(
+        knee.iter().all(|q| q.to_degrees() > -10.0),
+        "prosthetic knee flexed more than 10° between 2.5 and 3.9 s"
+    );
+    for foot in ["foot_l_force_y", "foot_r_force_y"] {
+        let load = window(&time, &series(foot), 2.2, 3.9);
+        assert!(load.iter().all(|f| *f > 100.0), "{foot} below 100 N");
     }
 }
