@@ -45,7 +45,7 @@ enum Command {
     },
     /// Print a scenario as the optimiser sees it: a `ScenarioPatch` resolved against its base
     /// files, the overrides applied, paths absolute (the text a run records as scenario.ron),
-    /// then the number of free parameters and the scenario hash.
+    /// then the number of parameters (and how many are free) and the scenario hash.
     Resolve {
         /// Scenario file (scenarios/*.ron), a complete scenario or a patch.
         scenario: PathBuf,
@@ -996,8 +996,9 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
             println!("{}", s.resolved_text());
+            let free = s.params.stds().iter().filter(|&&sd| sd > 0.0).count();
             println!(
-                "// {} free parameters, scenario hash {:016x}",
+                "// {} parameters ({free} free, the rest locked at std 0), scenario hash {:016x}",
                 s.params.len(),
                 s.hash
             );

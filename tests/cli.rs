@@ -368,3 +368,31 @@ fn sweep_runs_each_point_and_rejects_bad_ranges() {
         );
     }
 }
+
+#[test]
+fn resolve_prints_a_patch_as_the_scenario_it_stands_for() {
+    let out = sts_opt(&[
+        "resolve",
+        &common::path("scenarios/continuation/3_muscles_50_knee.ron")
+            .display()
+            .to_string(),
+        "optimizer.population=7",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    // The patch's own settings, its base chain's (step 2, step 1) and the override.
+    assert!(text.contains("\nScenario("), "{text}");
+    assert!(text.contains("name: \"continuation-3_muscles_50_knee\""));
+    assert!(text.contains("prosthetic_knee_straight"));
+    assert!(text.contains("c2_muscles_50.ron"));
+    assert!(text.contains("population: 7"));
+    let last = text.lines().last().unwrap_or("");
+    assert!(
+        last.starts_with("// 581 parameters (") && last.contains("scenario hash"),
+        "{last}"
+    );
+}
