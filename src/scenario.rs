@@ -295,8 +295,16 @@ pub struct Scenario {
     pub overrides: Vec<String>,
 }
 
-fn position(text: &str, needle: &str) -> (usize, usize) {
-    crate::model::load::line_col(text, text.find(needle).unwrap_or(0))
+/// An error in the scenario file `path` (contents `text`), located at the first occurrence of
+/// `needle` (the start of the file when it does not occur).
+fn error_at(path: &Path, text: &str, needle: &str, message: String) -> ScenarioError {
+    let (line, column) = crate::model::load::line_col(text, text.find(needle).unwrap_or(0));
+    ScenarioError {
+        file: path.to_path_buf(),
+        line,
+        column,
+        message,
+    }
 }
 
 /// A scenario as RON text that reads back identically (struct names, implicit `Some`).
@@ -314,14 +322,19 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// Applies `path=value` to the scenario as a JSON tree (settings by name, list items by index
-/// or by their `name`).
-fn apply_override(
-    root: &mut serde_json::Value,
+/// Sets `value` at `path` in the scenario's JSON tree (settings by name, list items by index or
+/// by their `name`) and checks that the tree is still a scenario, so that an error names the
+/// setting that caused it; `label` says which (`override \`a=1\``, `set \`a\``). Used by `key=value`
+/// overrides and by a patch's `set`.
+fn set_path(
+    tree: &mut serde_json::Value,
     path: &str,
-    value: serde_json::Value,
+    value: &ron::Value,
+    label: &str,
 ) -> Result<(), String> {
-    *lookup(root, path, true)? = value;
+    let value = serde_json::to_value(value).map_err(|e| format!("{label}: {e}"))?;
+    *lookup(tree, path, true).map_err(|m| format!("{label}: {m}"))? = value;
+    serde_json::from_value::<ScenarioSpec>(tree.clone()).map_err(|e| format!("{label}: {e}"))?;
     Ok(())
 }
 
@@ -392,15 +405,7 @@ fn make_paths_absolute(spec: &mut ScenarioSpec, file: &Path) {
 /// Parses a scenario file (`text` read from `path`), resolving a `ScenarioPatch` against its
 /// base files; `depth` counts the patches stacked so far.
 fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, ScenarioError> {
-    let fail = |needle: &str, message: String| {
-        let (line, column) = position(text, needle);
-        ScenarioError {
-            file: path.to_path_buf(),
-            line,
-            column,
-            message,
-        }
-    };
+    let fail = |needle: &str, message: String| error_at(path, text, needle, message);
     let file: ScenarioFile = ron_options().from_str(text).map_err(|e| ScenarioError {
         file: path.to_path_buf(),
         line: e.span.start.line,
@@ -435,11 +440,8 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
     let mut tree = serde_json::to_value(&base).map_err(|e| fail("", e.to_string()))?;
     // Errors point at the quoted path in the patch file.
     for (key, value) in &patch.set {
-        let at = format!("\"{key}\"");
-        let v = serde_json::to_value(value).map_err(|e| fail(&at, format!("`{key}`: {e}")))?;
-        apply_override(&mut tree, key, v).map_err(|m| fail(&at, format!("set `{key}`: {m}")))?;
-        serde_json::from_value::<ScenarioSpec>(tree.clone())
-            .map_err(|e| fail(&at, format!("set `{key}`: {e}")))?;
+        set_path(&mut tree, key, value, &format!("set `{key}`"))
+            .map_err(|m| fail(&format!("\"{key}\""), m))?;
     }
     for (key, items) in &patch.append {
         let at = format!("\"{key}\"");
@@ -470,15 +472,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         column: 1,
         message: format!("cannot read scenario file: {e}"),
     })?;
-    let fail = |needle: &str, message: String| {
-        let (line, column) = position(&text, needle);
-        ScenarioError {
-            file: path.to_path_buf(),
-            line,
-            column,
-            message,
-        }
-    };
+    let fail = |needle: &str, message: String| error_at(path, &text, needle, message);
     let mut spec = read_spec(path, &text, 0)?;
     if !overrides.is_empty() {
         let mut tree = serde_json::to_value(&spec).map_err(|e| fail("", e.to_string()))?;
@@ -492,10 +486,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
                     format!("override `{o}`: `{raw}` is not a RON value ({})", e.code),
                 )
             })?;
-            let v =
-                serde_json::to_value(&v).map_err(|e| fail("", format!("override `{o}`: {e}")))?;
-            apply_override(&mut tree, key, v)
-                .map_err(|m| fail("", format!("override `{o}`: {m}")))?;
+            set_path(&mut tree, key, &v, &format!("override `{o}`")).map_err(|m| fail("", m))?;
         }
         spec = serde_json::from_value(tree)
             .map_err(|e| fail("", format!("after overrides {overrides:?}: {e}")))?;
