@@ -204,12 +204,12 @@ impl ControllerLayout {
     /// Binds parameter values `x` into a controller for `model` (sensor spacing = the time step).
     pub fn bind(&self, model: &Model, x: &[f64]) -> ReflexController {
         let n = model.muscles.len();
-        let c0 = [0, 1, 2].map(|p| (0..n).map(|m| get(x, &self.c0[m], p)).collect());
+        let c0 = std::array::from_fn(|p| (0..n).map(|m| get(x, &self.c0[m], p)).collect());
         let muscle = self
             .muscle_reflexes
             .iter()
             .map(|r| {
-                let g = [0, 1, 2].map(|p| MonoGains {
+                let g = std::array::from_fn(|p| MonoGains {
                     kl: get(x, &r.kl, p),
                     kv: get(x, &r.kv, p),
                     kf: get(x, &r.kf, p),
@@ -229,7 +229,7 @@ impl ControllerLayout {
                         vestibular_dofs.push(v.dof);
                         vestibular_dofs.len() - 1
                     });
-                let g = [0, 1, 2].map(|p| PdGains {
+                let g = std::array::from_fn(|p| PdGains {
                     p0: get(x, &v.p0, p),
                     kp: get(x, &v.kp, p),
                     kv: get(x, &v.kv, p),
@@ -241,7 +241,7 @@ impl ControllerLayout {
             .trunk
             .iter()
             .map(|t| {
-                let g = [0, 1, 2].map(|p| PdGains {
+                let g = std::array::from_fn(|p| PdGains {
                     p0: get(x, &t.p0, p),
                     kp: get(x, &t.kp, p),
                     kv: get(x, &t.kv, p),
