@@ -437,19 +437,15 @@ fn a_standing_phase_starts_as_a_copy_of_phase_2() {
     )
     .unwrap_or_else(|e| panic!("{e}"));
     let three = load_scenario(&three.path, &short).unwrap();
-    let phase3 = three
-        .params
-        .params
-        .iter()
-        .filter(|p| p.name.starts_with("phase3."))
-        .count();
-    let phase2 = two
-        .params
-        .params
-        .iter()
-        .filter(|p| p.name.starts_with("phase2."))
-        .count();
-    assert_eq!(phase3, phase2);
+    let count = |s: &Scenario, prefix: &str| {
+        s.params
+            .params
+            .iter()
+            .filter(|p| p.name.starts_with(prefix))
+            .count()
+    };
+    let phase2 = count(&two, "phase2.");
+    assert_eq!(count(&three, "phase3."), phase2);
     assert_eq!(three.params.len(), two.params.len() + phase2 + 1);
     for p in three
         .params

@@ -115,26 +115,61 @@ fn continuation_step_3_reproduces_and_stands_on_both_feet() {
     );
 }
 
+/// A check that a series stays on one side of `limit` from `from` to `to` s.
+struct Hold {
+    from: f64,
+    to: f64,
+    limit: f64,
+}
+
+/// Checks a replayed step's standing: the pelvis at or above `pelvis.limit` m, the prosthetic knee
+/// flexed less than `knee.limit` degrees, and each foot carrying more than `feet.limit` N, each
+/// over its own window.
+fn assert_stands(series: &impl Fn(&str) -> Vec<f64>, pelvis: Hold, knee: Hold, feet: Hold) {
+    let time = series("time");
+    let Hold { from, to, limit } = pelvis;
+    assert!(
+        window(&time, &series("pelvis_ty"), from, to)
+            .iter()
+            .all(|p| *p >= limit),
+        "pelvis below {limit} m between {from} and {to} s"
+    );
+    let Hold { from, to, limit } = knee;
+    assert!(
+        window(&time, &series("knee_angle_l"), from, to)
+            .iter()
+            .all(|q| q.to_degrees() > -limit),
+        "prosthetic knee flexed more than {limit}° between {from} and {to} s"
+    );
+    let Hold { from, to, limit } = feet;
+    for foot in ["foot_l_force_y", "foot_r_force_y"] {
+        let load = window(&time, &series(foot), from, to);
+        assert!(load.iter().all(|f| *f > limit), "{foot} below {limit} N");
+    }
+}
+
 /// Step 12 (the standing phase, without the left knee and ankle muscles): upright from 2 to 4 s
 /// with the prosthetic knee straight and both feet loaded (its last second drifts, see README).
 #[test]
 fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
-    let series = replay_step("12_standing_phase");
-    let time = series("time");
-    let pelvis = window(&time, &series("pelvis_ty"), 2.0, 4.0);
-    assert!(
-        pelvis.iter().all(|p| *p >= 0.9),
-        "pelvis below 0.9 m between 2 and 4 s"
+    assert_stands(
+        &replay_step("12_standing_phase"),
+        Hold {
+            from: 2.0,
+            to: 4.0,
+            limit: 0.9,
+        },
+        Hold {
+            from: 3.0,
+            to: 4.0,
+            limit: 5.0,
+        },
+        Hold {
+            from: 2.5,
+            to: 4.0,
+            limit: 150.0,
+        },
     );
-    let knee = window(&time, &series("knee_angle_l"), 3.0, 4.0);
-    assert!(
-        knee.iter().all(|q| q.to_degrees() > -5.0),
-        "prosthetic knee flexed more than 5° between 3 and 4 s"
-    );
-    for foot in ["foot_l_force_y", "foot_r_force_y"] {
-        let load = window(&time, &series(foot), 2.5, 4.0);
-        assert!(load.iter().all(|f| *f > 150.0), "{foot} below 150 N");
-    }
 }
 
 /// Step 17 (hamstrings_l re-attached to the femur, standing searched on step 16's rise): upright
@@ -142,20 +177,22 @@ fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
 /// see README).
 #[test]
 fn continuation_step_17_reproduces_and_stands_with_the_hamstrings_reattached() {
-    let series = replay_step("17_hamstrings_standing");
-    let time = series("time");
-    let pelvis = window(&time, &series("pelvis_ty"), 2.2, 3.9);
-    assert!(
-        pelvis.iter().all(|p| *p >= 0.93),
-        "pelvis below 0.93 m between 2.2 and 3.9 s"
+    assert_stands(
+        &replay_step("17_hamstrings_standing"),
+        Hold {
+            from: 2.2,
+            to: 3.9,
+            limit: 0.93,
+        },
+        Hold {
+            from: 2.5,
+            to: 3.9,
+            limit: 10.0,
+        },
+        Hold {
+            from: 2.2,
+            to: 3.9,
+            limit: 100.0,
+        },
     );
-    let knee = window(&time, &series("knee_angle_l"), 2.5, 3.9);
-    assert!(
-        knee.iter().all(|q| q.to_degrees() > -10.0),
-        "prosthetic knee flexed more than 10° between 2.5 and 3.9 s"
-    );
-    for foot in ["foot_l_force_y", "foot_r_force_y"] {
-        let load = window(&time, &series(foot), 2.2, 3.9);
-        assert!(load.iter().all(|f| *f > 100.0), "{foot} below 100 N");
-    }
 }
