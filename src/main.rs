@@ -14,7 +14,7 @@ use sts_opt::optim::run::{
     Outcome, Reporter, create_run_dir, default_run_name, drive, initial_checkpoint, read_checkpoint,
 };
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
-use sts_opt::params::ParFile;
+use sts_opt::params::{InitEdit, ParFile, parse_pattern_number};
 use sts_opt::scenario::load_scenario;
 use sts_opt::sim::{Controller, Simulation};
 
@@ -128,6 +128,37 @@ enum Command {
         /// Output file (default: standard output).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Write the init file of the next optimisation from a result's .par file: every mean set to
+    /// the entry's value, stds kept or edited by name pattern (`*` = any characters), then
+    /// printed as "N parameters, M free". Edits apply in this order: --stds-from, --scale, --std,
+    /// --lock, --only, --value. Point a scenario's `optimizer.init_file` at the output.
+    /// Example, standing searched alone with 5 times the stds:
+    /// `sts-opt init best.par --out start.par --only 'phase3.*' --scale 'phase3.*=5'`
+    Init {
+        /// A .par file or a run folder (its best.par).
+        input: PathBuf,
+        /// Output file (written atomically).
+        #[arg(long)]
+        out: PathBuf,
+        /// Where an entry's std is 0 (locked), take the std of the same name from this .par file.
+        #[arg(long)]
+        stds_from: Option<PathBuf>,
+        /// PATTERN=FACTOR: multiply the stds of matching parameters (repeatable).
+        #[arg(long, value_parser = parse_pattern_number)]
+        scale: Vec<(String, f64)>,
+        /// PATTERN=STD: set the stds of matching parameters (repeatable).
+        #[arg(long, value_parser = parse_pattern_number)]
+        std: Vec<(String, f64)>,
+        /// PATTERN: lock matching parameters, std 0 (repeatable).
+        #[arg(long)]
+        lock: Vec<String>,
+        /// PATTERN: lock every parameter that matches none of the --only patterns (repeatable).
+        #[arg(long)]
+        only: Vec<String>,
+        /// PATTERN=VALUE: set value and mean of matching parameters (repeatable).
+        #[arg(long, value_parser = parse_pattern_number)]
+        value: Vec<(String, f64)>,
     },
     /// Re-simulate a parameter file (or a run folder's best.par): writes trajectory.sto/.csv and
     /// score.json (total and per-term breakdown) to --out, and prints the score.
@@ -318,28 +349,33 @@ fn excitation_controller(model: &Model, spec: &str) -> Result<Box<dyn Controller
     }))
 }
 
+/// The .par file at `input`, or a run folder's best.par, with the path it was read from.
+fn read_par(input: &Path) -> Result<(ParFile, PathBuf)> {
+    let path = if input.is_dir() {
+        input.join("best.par")
+    } else {
+        input.to_path_buf()
+    };
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let par = ParFile::parse(&text, &path.display().to_string())?;
+    Ok((par, path))
+}
+
 /// The scenario and parameter values of a run folder (its best.par) or a .par file (scenario
 /// beside it unless given). Lists names that match nothing and parameters the file lacks.
 fn scenario_and_values(
     input: &Path,
     scenario: Option<PathBuf>,
 ) -> Result<(sts_opt::scenario::Scenario, Vec<f64>, PathBuf)> {
-    let (par_path, default_scenario) = if input.is_dir() {
-        (input.join("best.par"), input.join("scenario.ron"))
-    } else {
-        (
-            input.to_path_buf(),
-            input
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join("scenario.ron"),
-        )
-    };
-    let scenario = scenario.unwrap_or(default_scenario);
+    let (par, par_path) = read_par(input)?;
+    let scenario = scenario.unwrap_or_else(|| {
+        par_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join("scenario.ron")
+    });
     let s = load_scenario(&scenario, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let text = std::fs::read_to_string(&par_path)
-        .with_context(|| format!("cannot read {}", par_path.display()))?;
-    let par = ParFile::parse(&text, &par_path.display().to_string())?;
     let (x, missing) = s.params.values_from(&par);
     let unknown: Vec<&str> = par
         .entries
@@ -810,6 +846,39 @@ fn run(cli: Cli) -> Result<()> {
                     .with_context(|| format!("cannot write {}", p.display()))?,
                 None => print!("{text}"),
             }
+        }
+        Command::Init {
+            input,
+            out,
+            stds_from,
+            scale,
+            std,
+            lock,
+            only,
+            value,
+        } => {
+            let edit = InitEdit {
+                stds_from: stds_from
+                    .as_deref()
+                    .map(|p| read_par(p).map(|(par, _)| par))
+                    .transpose()?,
+                scale,
+                std,
+                lock,
+                only,
+                value,
+            };
+            let par = edit
+                .apply(&read_par(&input)?.0)
+                .map_err(|e| anyhow::anyhow!(e))?;
+            write_atomic(&out, par.to_text().as_bytes())
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            let free = par.entries.iter().filter(|e| e.std > 0.0).count();
+            println!(
+                "{}: {} parameters, {free} free",
+                out.display(),
+                par.entries.len()
+            );
         }
         Command::ExportOsim {
             model,

@@ -319,3 +319,140 @@ impl ParFile {
             .map(|e| e.value)
     }
 }
+
+/// How to turn a result's `.par` file into the init file of the next optimisation (`sts-opt
+/// init`): every mean starts at the entry's value, and the stds are edited by name pattern. The
+/// edits apply in this order whatever the order on the command line: fill zero stds from another
+/// file, scale, set, lock, keep only. Patterns are names with `*` for any run of characters
+/// (`phase3.*`); a pattern that names no parameter is an error, so a typo cannot silently lock
+/// or free nothing.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct InitEdit {
+    /// Where an entry's std is 0, take the std of the same name in this file (if it has one):
+    /// unlocks what the result had locked, at the step size of an earlier search.
+    pub stds_from: Option<ParFile>,
+    /// Multiply the std of matching entries by the factor.
+    pub scale: Vec<(String, f64)>,
+    /// Set the std of matching entries.
+    pub std: Vec<(String, f64)>,
+    /// Lock matching entries (std 0).
+    pub lock: Vec<String>,
+    /// If not empty: lock every entry that matches none of these.
+    pub only: Vec<String>,
+    /// Set value and mean of matching entries.
+    pub value: Vec<(String, f64)>,
+}
+
+/// Whether `name` matches `pattern`, where `*` stands for any run of characters (none included).
+pub fn matches_pattern(pattern: &str, name: &str) -> bool {
+    let mut parts = pattern.split('*');
+    let first = parts.next().unwrap_or("");
+    let Some(mut rest) = name.strip_prefix(first) else {
+        return false;
+    };
+    let parts: Vec<&str> = parts.collect();
+    let Some((last, middle)) = parts.split_last() else {
+        return rest.is_empty();
+    };
+    for part in middle {
+        match rest.find(part) {
+            Some(i) => rest = &rest[i + part.len()..],
+            None => return false,
+        }
+    }
+    rest.len() >= last.len() && rest.ends_with(last)
+}
+
+impl InitEdit {
+    /// The edited file, or a message naming the first pattern that matches no entry.
+    pub fn apply(&self, file: &ParFile) -> Result<ParFile, String> {
+        for (option, list) in [("scale", &self.scale), ("std", &self.std)] {
+            if let Some((p, v)) = list.iter().find(|(_, v)| *v < 0.0) {
+                return Err(format!("--{option} {p}={v}: a std cannot be negative"));
+            }
+        }
+        let mut out = file.clone();
+        for e in &mut out.entries {
+            e.mean = e.value;
+        }
+        if let Some(other) = &self.stds_from {
+            let stds: HashMap<&str, f64> = other
+                .entries
+                .iter()
+                .map(|e| (e.name.as_str(), e.std))
+                .collect();
+            for e in out.entries.iter_mut().filter(|e| e.std == 0.0) {
+                if let Some(&std) = stds.get(e.name.as_str()) {
+                    e.std = std;
+                }
+            }
+        }
+        let each = |out: &mut ParFile, option: &str, pattern: &str, f: &dyn Fn(&mut ParEntry)| {
+            let mut hit = false;
+            for e in out
+                .entries
+                .iter_mut()
+                .filter(|e| matches_pattern(pattern, &e.name))
+            {
+                f(e);
+                hit = true;
+            }
+            if hit {
+                Ok(())
+            } else {
+                Err(format!("--{option} {pattern}: no parameter matches"))
+            }
+        };
+        for (p, factor) in &self.scale {
+            each(&mut out, "scale", p, &|e| e.std *= factor)?;
+        }
+        for (p, std) in &self.std {
+            each(&mut out, "std", p, &|e| e.std = *std)?;
+        }
+        for p in &self.lock {
+            each(&mut out, "lock", p, &|e| e.std = 0.0)?;
+        }
+        if !self.only.is_empty() {
+            let mut kept = vec![false; out.entries.len()];
+            for p in &self.only {
+                let mut hit = false;
+                for (k, e) in kept.iter_mut().zip(&out.entries) {
+                    if matches_pattern(p, &e.name) {
+                        *k = true;
+                        hit = true;
+                    }
+                }
+                if !hit {
+                    return Err(format!("--only {p}: no parameter matches"));
+                }
+            }
+            for (e, k) in out.entries.iter_mut().zip(kept) {
+                if !k {
+                    e.std = 0.0;
+                }
+            }
+        }
+        for (p, v) in &self.value {
+            each(&mut out, "value", p, &|e| {
+                e.value = *v;
+                e.mean = *v;
+            })?;
+        }
+        Ok(out)
+    }
+}
+
+/// Parses `PATTERN=NUMBER` (the `--scale`, `--std` and `--value` arguments of `sts-opt init`).
+pub fn parse_pattern_number(arg: &str) -> Result<(String, f64), String> {
+    let (pattern, number) = arg
+        .rsplit_once('=')
+        .ok_or_else(|| format!("`{arg}`: expected PATTERN=NUMBER"))?;
+    let v: f64 = number
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{arg}`: `{number}` is not a number"))?;
+    if pattern.is_empty() || !v.is_finite() {
+        return Err(format!("`{arg}`: expected PATTERN=NUMBER"));
+    }
+    Ok((pattern.to_string(), v))
+}

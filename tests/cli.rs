@@ -396,3 +396,50 @@ fn resolve_prints_a_patch_as_the_scenario_it_stands_for() {
         "{last}"
     );
 }
+
+#[test]
+fn init_reproduces_the_committed_start_of_a_continuation_step() {
+    // Step 17 searched standing alone from step 16's best: phase 3 with 5 times its stds and the
+    // standing transition at 0.1 s, everything else locked.
+    let dir = std::env::temp_dir().join(format!("sts-opt-cli-init-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out_file = dir.join("start.par");
+    let out = sts_opt(&[
+        "init",
+        "results/prosthesis/continuation/16_hamstrings_myodesis/best.par",
+        "--out",
+        &out_file.display().to_string(),
+        "--only",
+        "phase3.*",
+        "--only",
+        "standing_transition",
+        "--scale",
+        "phase3.*=5",
+        "--std",
+        "standing_transition=0.1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("783 parameters, 260 free"));
+    let read = |p: &std::path::Path| {
+        sts_opt::params::ParFile::parse(&std::fs::read_to_string(p).unwrap(), "x").unwrap()
+    };
+    let committed = read(&common::path(
+        "results/prosthesis/continuation/17_hamstrings_standing/stage_start.par",
+    ));
+    assert_eq!(read(&out_file), committed);
+    let bad = sts_opt(&[
+        "init",
+        "results/prosthesis/continuation/16_hamstrings_myodesis/best.par",
+        "--out",
+        &out_file.display().to_string(),
+        "--lock",
+        "phase4.*",
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--lock phase4.*: no parameter matches"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -929,3 +929,75 @@ fn a_run_starts_from_its_starting_point_and_never_ends_worse() {
         "{log}"
     );
 }
+
+#[test]
+fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
+    use sts_opt::params::{InitEdit, ParEntry, matches_pattern};
+    assert!(matches_pattern("phase3.*", "phase3.psoas_r.KL"));
+    assert!(matches_pattern("*.KL", "phase3.psoas_r.KL"));
+    assert!(matches_pattern("phase*.psoas_r.*", "phase1.psoas_r.C0"));
+    assert!(matches_pattern("transition", "transition"));
+    assert!(!matches_pattern("transition", "standing_transition"));
+    assert!(!matches_pattern("phase3.*", "phase2.psoas_r.KL"));
+    assert!(!matches_pattern("*a*a", "a"), "two a's needed, one there");
+    let entry = |name: &str, value: f64, std: f64| ParEntry {
+        name: name.into(),
+        value,
+        mean: value + 10.0,
+        std,
+    };
+    let file = ParFile {
+        entries: vec![
+            entry("transition", 0.7, 0.0),
+            entry("phase2.a.KL", 1.0, 0.0),
+            entry("phase3.a.KL", 2.0, 0.1),
+            entry("phase3.b.KV", 3.0, 0.2),
+        ],
+    };
+    let earlier = ParFile {
+        entries: vec![
+            entry("phase2.a.KL", 0.0, 0.5),
+            entry("transition", 0.0, 0.0),
+        ],
+    };
+    let edit = InitEdit {
+        stds_from: Some(earlier),
+        scale: vec![("phase*.a.*".into(), 2.0)],
+        std: vec![("phase3.b.KV".into(), 0.05)],
+        lock: vec!["phase2.*".into()],
+        only: vec![],
+        value: vec![("transition".into(), 0.8)],
+    };
+    let out = edit.apply(&file).unwrap();
+    let stds: Vec<f64> = out.entries.iter().map(|e| e.std).collect();
+    // filled 0.5, scaled to 1.0, then locked; 0.1 scaled; 0.05 set.
+    assert_eq!(stds, vec![0.0, 0.0, 0.2, 0.05]);
+    assert!(out.entries.iter().all(|e| e.mean == e.value));
+    assert_eq!(out.value("transition"), Some(0.8));
+    assert_eq!(out.value("phase3.a.KL"), Some(2.0));
+    let only = InitEdit {
+        only: vec!["phase3.a.*".into()],
+        ..InitEdit::default()
+    };
+    let stds: Vec<f64> = only
+        .apply(&file)
+        .unwrap()
+        .entries
+        .iter()
+        .map(|e| e.std)
+        .collect();
+    assert_eq!(stds, vec![0.0, 0.0, 0.1, 0.0]);
+    let typo = InitEdit {
+        lock: vec!["phase4.*".into()],
+        ..InitEdit::default()
+    };
+    assert_eq!(
+        typo.apply(&file).unwrap_err(),
+        "--lock phase4.*: no parameter matches"
+    );
+    let negative = InitEdit {
+        scale: vec![("phase3.*".into(), -1.0)],
+        ..InitEdit::default()
+    };
+    assert!(negative.apply(&file).unwrap_err().contains("negative"));
+}
