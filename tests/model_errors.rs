@@ -224,3 +224,27 @@ fn implicit_friction_needs_the_multibody_formulation() {
     let line = line_of(&base_text(), "integration: (time_step");
     assert!(e.contains(&format!(":{line}:")), "{e}");
 }
+
+#[test]
+fn a_patch_changes_only_the_integration_settings_it_names() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/models/baseline.ron");
+    let base = load_model(std::path::Path::new(dir)).unwrap().model;
+    let p = write(
+        "dt.ron",
+        &format!("ModelPatch(base: \"{dir}\", name: \"x\", integration: (time_step: 0.000125))\n"),
+    );
+    let m = load_model(&p).unwrap().model;
+    assert_eq!(m.time_step, 0.000125);
+    assert_ne!(base.time_step, m.time_step);
+    assert_eq!(m.substeps, base.substeps);
+    assert_eq!(m.joint_formulation, base.joint_formulation);
+    assert_eq!(m.friction_integration, base.friction_integration);
+    let p = write(
+        "dt_bad.ron",
+        &format!(
+            "ModelPatch(base: \"{dir}\", name: \"x\",\n integration: (time_step: 0.1, substep: 2))\n"
+        ),
+    );
+    let e = load_model(&p).unwrap_err().to_string();
+    assert!(e.contains("dt_bad.ron:2:") && e.contains("substep"), "{e}");
+}

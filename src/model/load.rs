@@ -689,6 +689,11 @@ fn apply_patch(
         d.spec.initial_pose.insert(k.clone(), *v);
         d.pose.insert(k.clone(), sources.quoted(sec, k));
     }
+    let (int, new) = (&mut d.spec.integration, &patch.integration);
+    int.time_step = new.time_step.unwrap_or(int.time_step);
+    int.substeps = new.substeps.unwrap_or(int.substeps);
+    int.joints = new.joints.unwrap_or(int.joints);
+    int.friction = new.friction.unwrap_or(int.friction);
 }
 
 /// Loads, patches, mirrors, validates and resolves a model file.

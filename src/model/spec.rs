@@ -452,6 +452,27 @@ pub struct ModelPatch {
     /// Initial pose values to override.
     #[serde(default)]
     pub initial_pose: BTreeMap<String, f64>,
+    /// Integration settings to override (a time-step check of a result without copying models).
+    #[serde(default)]
+    pub integration: IntegrationUpdate,
+}
+
+/// Changed integration settings; unset fields keep the base value.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IntegrationUpdate {
+    /// New time step in s.
+    #[serde(default)]
+    pub time_step: Option<f64>,
+    /// New rapier solver substeps per step.
+    #[serde(default)]
+    pub substeps: Option<usize>,
+    /// New joint formulation.
+    #[serde(default)]
+    pub joints: Option<JointFormulation>,
+    /// New friction integration.
+    #[serde(default)]
+    pub friction: Option<FrictionIntegration>,
 }
 
 /// Changed properties of one body; unset fields keep the base value.
