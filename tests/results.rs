@@ -58,9 +58,9 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score() {
 /// segments with the left knee and ankle muscles at half strength rise and stand on both feet to
 /// the end, and `eval` reproduces the step's best score from its history.
 /// Re-simulates a continuation step's best with its scenario, checks that the printed score is
-/// the last best of its history bit for bit over the full 5 s, and returns the trajectory's
-/// columns by name.
-fn replay_step(step: &str) -> impl Fn(&str) -> Vec<f64> {
+/// the last best of its history bit for bit, followed by `ending` (how long it simulated and
+/// why it stopped, as `eval` prints it), and returns the trajectory's columns by name.
+fn replay_step(step: &str, ending: &str) -> impl Fn(&str) -> Vec<f64> {
     let dir = common::path(&format!("results/prosthesis/continuation/{step}"));
     let out_dir = std::env::temp_dir().join(format!(
         "sts-opt-continuation-{step}-{}",
@@ -82,13 +82,16 @@ fn replay_step(step: &str) -> impl Fn(&str) -> Vec<f64> {
         .parse()
         .unwrap();
     assert!(
-        printed.starts_with(&format!("score {best:?} (5.000 s simulated)")),
+        printed.starts_with(&format!("score {best:?} ({ending}")),
         "eval printed `{}`, history best {best:?}",
         printed.lines().next().unwrap_or("")
     );
     let trajectory = read_table(&out_dir.join("trajectory.csv")).unwrap();
     move |name: &str| column(&trajectory, name).unwrap()
 }
+
+/// How `eval` ends its score line for a result that stays up for the whole 5 s.
+const FULL_LENGTH: &str = "5.000 s simulated)";
 
 /// The values of `series` at the times in [from, to] s.
 fn window(time: &[f64], series: &[f64], from: f64, to: f64) -> Vec<f64> {
@@ -101,7 +104,7 @@ fn window(time: &[f64], series: &[f64], from: f64, to: f64) -> Vec<f64> {
 
 #[test]
 fn continuation_step_3_reproduces_and_stands_on_both_feet() {
-    let series = replay_step("3_muscles_50_knee");
+    let series = replay_step("3_muscles_50_knee", FULL_LENGTH);
     let (time, pelvis) = (series("time"), series("pelvis_ty"));
     let (left, right) = (series("foot_l_force_y"), series("foot_r_force_y"));
     assert!(
@@ -153,7 +156,7 @@ fn assert_stands(series: &impl Fn(&str) -> Vec<f64>, pelvis: Hold, knee: Hold, f
 #[test]
 fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
     assert_stands(
-        &replay_step("12_standing_phase"),
+        &replay_step("12_standing_phase", FULL_LENGTH),
         Hold {
             from: 2.0,
             to: 4.0,
@@ -178,7 +181,7 @@ fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
 #[test]
 fn continuation_step_17_reproduces_and_stands_with_the_hamstrings_reattached() {
     assert_stands(
-        &replay_step("17_hamstrings_standing"),
+        &replay_step("17_hamstrings_standing", FULL_LENGTH),
         Hold {
             from: 2.2,
             to: 3.9,
@@ -192,6 +195,34 @@ fn continuation_step_17_reproduces_and_stands_with_the_hamstrings_reattached() {
         Hold {
             from: 2.2,
             to: 3.9,
+            limit: 100.0,
+        },
+    );
+}
+
+/// Step 22 (rect_fem_l's knee moment arm at 82 %, standing searched at dt 0.125 ms, where the
+/// capsule foot does not chatter): upright on a straight prosthetic knee with both feet loaded
+/// from 2.4 to 4.4 s; it sinks in the last half second and is given up at 4.999 s (README).
+#[test]
+fn continuation_step_22_reproduces_and_stands_at_the_finer_time_step() {
+    assert_stands(
+        &replay_step(
+            "22_rect_fem_75_standing_dt125",
+            "4.999 s simulated; given up at t = 4.999 s",
+        ),
+        Hold {
+            from: 2.4,
+            to: 4.4,
+            limit: 0.93,
+        },
+        Hold {
+            from: 2.4,
+            to: 4.4,
+            limit: 10.0,
+        },
+        Hold {
+            from: 2.4,
+            to: 4.4,
             limit: 100.0,
         },
     );
