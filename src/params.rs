@@ -387,43 +387,26 @@ impl InitEdit {
                 }
             }
         }
-        let each = |out: &mut ParFile, option: &str, pattern: &str, f: &dyn Fn(&mut ParEntry)| {
-            let mut hit = false;
-            for e in out
-                .entries
-                .iter_mut()
-                .filter(|e| matches_pattern(pattern, &e.name))
-            {
-                f(e);
-                hit = true;
-            }
-            if hit {
-                Ok(())
-            } else {
-                Err(format!("--{option} {pattern}: no parameter matches"))
-            }
-        };
         for (p, factor) in &self.scale {
-            each(&mut out, "scale", p, &|e| e.std *= factor)?;
+            for i in matching(&out, "scale", p)? {
+                out.entries[i].std *= factor;
+            }
         }
         for (p, std) in &self.std {
-            each(&mut out, "std", p, &|e| e.std = *std)?;
+            for i in matching(&out, "std", p)? {
+                out.entries[i].std = *std;
+            }
         }
         for p in &self.lock {
-            each(&mut out, "lock", p, &|e| e.std = 0.0)?;
+            for i in matching(&out, "lock", p)? {
+                out.entries[i].std = 0.0;
+            }
         }
         if !self.only.is_empty() {
             let mut kept = vec![false; out.entries.len()];
             for p in &self.only {
-                let mut hit = false;
-                for (k, e) in kept.iter_mut().zip(&out.entries) {
-                    if matches_pattern(p, &e.name) {
-                        *k = true;
-                        hit = true;
-                    }
-                }
-                if !hit {
-                    return Err(format!("--only {p}: no parameter matches"));
+                for i in matching(&out, "only", p)? {
+                    kept[i] = true;
                 }
             }
             for (e, k) in out.entries.iter_mut().zip(kept) {
@@ -433,12 +416,24 @@ impl InitEdit {
             }
         }
         for (p, v) in &self.value {
-            each(&mut out, "value", p, &|e| {
-                e.value = *v;
-                e.mean = *v;
-            })?;
+            for i in matching(&out, "value", p)? {
+                out.entries[i].value = *v;
+                out.entries[i].mean = *v;
+            }
         }
         Ok(out)
+    }
+}
+
+/// Indices of the entries `pattern` matches, or a message naming `--option` if there are none.
+fn matching(file: &ParFile, option: &str, pattern: &str) -> Result<Vec<usize>, String> {
+    let hits: Vec<usize> = (0..file.entries.len())
+        .filter(|&i| matches_pattern(pattern, &file.entries[i].name))
+        .collect();
+    if hits.is_empty() {
+        Err(format!("--{option} {pattern}: no parameter matches"))
+    } else {
+        Ok(hits)
     }
 }
 
