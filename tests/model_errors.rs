@@ -247,4 +247,13 @@ fn a_patch_changes_only_the_integration_settings_it_names() {
     );
     let e = load_model(&p).unwrap_err().to_string();
     assert!(e.contains("dt_bad.ron:2:") && e.contains("substep"), "{e}");
+    let p = write(
+        "dt_long.ron",
+        &format!("ModelPatch(base: \"{dir}\", name: \"x\",\n integration: (time_step: 0.1))\n"),
+    );
+    let e = load_model(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("dt_long.ron:2:") && e.contains("too long"),
+        "{e}"
+    );
 }

@@ -220,6 +220,8 @@ struct Draft {
     passive: Vec<Origin>,
     actuators: Vec<Origin>,
     pose: HashMap<String, Origin>,
+    /// Where the integration settings were last set (the base or a patch that changed them).
+    integration: Origin,
     top: Origin,
 }
 
@@ -424,6 +426,7 @@ fn draft_from_spec(spec: ModelSpec, file: usize, sources: &Sources) -> Draft {
         passive,
         actuators,
         pose,
+        integration: sources.field(top, "integration"),
         top,
     }
 }
@@ -690,6 +693,13 @@ fn apply_patch(
         d.pose.insert(k.clone(), sources.quoted(sec, k));
     }
     let (int, new) = (&mut d.spec.integration, &patch.integration);
+    if new.time_step.is_some()
+        || new.substeps.is_some()
+        || new.joints.is_some()
+        || new.friction.is_some()
+    {
+        d.integration = sources.field(top, "integration");
+    }
     int.time_step = new.time_step.unwrap_or(int.time_step);
     int.substeps = new.substeps.unwrap_or(int.substeps);
     int.joints = new.joints.unwrap_or(int.joints);
@@ -1241,7 +1251,7 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
             ),
         );
     }
-    let int_at = sources.field(d.top, "integration");
+    let int_at = d.integration;
     if c.positive(
         int_at,
         "time_step",
