@@ -12,6 +12,16 @@ fn sts_opt(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// Fails the calling test with the command's stderr unless it exited successfully.
+#[track_caller]
+fn assert_succeeded(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 #[test]
 fn inspect_json_reports_mass_dofs_and_moment_arms() {
     let out = sts_opt(&["inspect", "scenarios/models/baseline.ron", "--json"]);
@@ -71,11 +81,7 @@ fn simulate_writes_sto_and_csv_with_dof_columns() {
         "--out",
         dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let sto = std::fs::read_to_string(dir.join("trajectory.sto")).unwrap();
     assert!(sto.contains("inDegrees=no\nendheader\n"));
     let table = sts_opt::output::parse_table(&sto, "trajectory.sto").unwrap();
@@ -110,11 +116,7 @@ fn simulate_with_an_excitation_table() {
         "--out",
         dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let t = sts_opt::output::read_table(&dir.join("trajectory.csv")).unwrap();
     let u = t.series("vasti_r.excitation").unwrap();
     assert!(u[u.len() - 1] > 0.9 && u[1] < 0.2, "{u:?}");
@@ -232,11 +234,7 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
         "1",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     assert_eq!(
         common::history_without_rates(&dir("straight")),
         common::history_without_rates(&dir("killed"))
@@ -280,11 +278,7 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
         "--out",
         eval_dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let score: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(eval_dir.join("score.json")).unwrap())
             .unwrap();
@@ -312,11 +306,7 @@ fn sweep_runs_each_point_and_rejects_bad_ranges() {
         "--results",
         root.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let csv = std::fs::read_to_string(root.join("sweeps/s/sweep.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(
@@ -378,11 +368,7 @@ fn resolve_prints_a_patch_as_the_scenario_it_stands_for() {
             .to_string(),
         "optimizer.population=7",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let text = String::from_utf8_lossy(&out.stdout);
     // The patch's own settings, its base chain's (step 2, step 1) and the override.
     assert!(text.contains("\nScenario("), "{text}");
@@ -418,11 +404,7 @@ fn init_reproduces_the_committed_start_of_a_continuation_step() {
         "--std",
         "standing_transition=0.1",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     assert!(String::from_utf8_lossy(&out.stdout).contains("783 parameters, 260 free"));
     let read = |p: &std::path::Path| {
         sts_opt::params::ParFile::parse(&std::fs::read_to_string(p).unwrap(), "x").unwrap()
