@@ -4,11 +4,7 @@ use std::path::PathBuf;
 use sts_opt::model::load::{Severity, load_model};
 
 fn base_text() -> String {
-    std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/scenarios/models/baseline.ron"
-    ))
-    .unwrap()
+    std::fs::read_to_string(BASELINE).unwrap()
 }
 
 fn write(name: &str, text: &str) -> PathBuf {
@@ -17,6 +13,17 @@ fn write(name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
     p
+}
+
+/// The baseline model file's absolute path.
+const BASELINE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/models/baseline.ron");
+
+/// Writes a `ModelPatch` on the baseline named `name` whose changes `body` start on line 2.
+fn patch_on_baseline(name: &str, body: &str) -> PathBuf {
+    write(
+        name,
+        &format!("ModelPatch(base: \"{BASELINE}\", name: \"x\",\n  {body})\n"),
+    )
 }
 
 /// Loads a variant of the baseline with `from` replaced by `to`; returns the error text.
@@ -173,10 +180,7 @@ fn doubtful_data_warns_but_loads() {
 
 #[test]
 fn patch_errors_point_into_the_patch_file() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/models/baseline.ron");
-    let text =
-        format!("ModelPatch(base: \"{dir}\", name: \"x\",\n  remove_muscles: [\"vasti_x\"])\n");
-    let p = write("patch.ron", &text);
+    let p = patch_on_baseline("patch.ron", "remove_muscles: [\"vasti_x\"]");
     let e = load_model(&p).unwrap_err().to_string();
     assert!(
         e.contains("patch.ron:2:") && e.contains("unknown muscle `vasti_x`"),
@@ -227,30 +231,18 @@ fn implicit_friction_needs_the_multibody_formulation() {
 
 #[test]
 fn a_patch_changes_only_the_integration_settings_it_names() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/models/baseline.ron");
-    let base = load_model(std::path::Path::new(dir)).unwrap().model;
-    let p = write(
-        "dt.ron",
-        &format!("ModelPatch(base: \"{dir}\", name: \"x\", integration: (time_step: 0.000125))\n"),
-    );
+    let base = load_model(std::path::Path::new(BASELINE)).unwrap().model;
+    let p = patch_on_baseline("dt.ron", "integration: (time_step: 0.000125)");
     let m = load_model(&p).unwrap().model;
     assert_eq!(m.time_step, 0.000125);
     assert_ne!(base.time_step, m.time_step);
     assert_eq!(m.substeps, base.substeps);
     assert_eq!(m.joint_formulation, base.joint_formulation);
     assert_eq!(m.friction_integration, base.friction_integration);
-    let p = write(
-        "dt_bad.ron",
-        &format!(
-            "ModelPatch(base: \"{dir}\", name: \"x\",\n integration: (time_step: 0.1, substep: 2))\n"
-        ),
-    );
+    let p = patch_on_baseline("dt_bad.ron", "integration: (time_step: 0.1, substep: 2)");
     let e = load_model(&p).unwrap_err().to_string();
     assert!(e.contains("dt_bad.ron:2:") && e.contains("substep"), "{e}");
-    let p = write(
-        "dt_long.ron",
-        &format!("ModelPatch(base: \"{dir}\", name: \"x\",\n integration: (time_step: 0.1))\n"),
-    );
+    let p = patch_on_baseline("dt_long.ron", "integration: (time_step: 0.1)");
     let e = load_model(&p).unwrap_err().to_string();
     assert!(
         e.contains("dt_long.ron:2:") && e.contains("too long"),
