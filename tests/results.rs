@@ -1,6 +1,6 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
-//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12 and
-//! 17 reproduce and stand.
+//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12, 17
+//! and 22 reproduce and stand.
 
 mod common;
 
@@ -54,9 +54,6 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score() {
     eval_reproduces("prosthesis");
 }
 
-/// The continuation step that stands (README "Prosthesis: continuation"): the prosthesis
-/// segments with the left knee and ankle muscles at half strength rise and stand on both feet to
-/// the end, and `eval` reproduces the step's best score from its history.
 /// Re-simulates a continuation step's best with its scenario, checks that the printed score is
 /// the last best of its history bit for bit, followed by `ending` (how long it simulated and
 /// why it stopped, as `eval` prints it), and returns the trajectory's columns by name.
@@ -102,6 +99,8 @@ fn window(time: &[f64], series: &[f64], from: f64, to: f64) -> Vec<f64> {
         .collect()
 }
 
+/// Step 3 (the prosthesis segments, the left knee and ankle muscles at half strength): rises and
+/// stands on both feet to the end.
 #[test]
 fn continuation_step_3_reproduces_and_stands_on_both_feet() {
     let series = replay_step("3_muscles_50_knee", FULL_LENGTH);
