@@ -5,6 +5,7 @@
 use crate::model::Model;
 use crate::model::load::{load_model, ron_options};
 use crate::objective::{Measures, ObjectiveSpec};
+use crate::optim::cmaes::Covariance;
 use crate::params::{ParamInit, ParameterSpace};
 use crate::reflex::{
     ControllerLayout, MAX_PHASES, MuscleReflexLayout, PhaseIndices, TrunkLayout, VestibularLayout,
@@ -182,6 +183,10 @@ pub struct OptimizerSpec {
     /// resumed run equals an uninterrupted one.
     #[serde(default)]
     pub cut_above_median: bool,
+    /// Covariance model of CMA-ES: `Full` (default) or `Diagonal` (sep-CMA-ES, which adapts
+    /// per-parameter scales much faster when hundreds of parameters are free).
+    #[serde(default, skip_serializing_if = "Covariance::is_full")]
+    pub covariance: Covariance,
 }
 
 fn one_usize() -> usize {
@@ -320,6 +325,18 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
         (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
     })
+}
+
+/// An override's value: RON, except that a bare capitalised name other than `None`
+/// (`Diagonal`) is an enum variant and stays its name, which RON's untyped value would drop.
+fn override_value(raw: &str) -> Result<ron::Value, ron::error::SpannedError> {
+    let is_variant = raw != "None"
+        && raw.chars().next().is_some_and(|c| c.is_ascii_uppercase())
+        && raw.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if is_variant {
+        return Ok(ron::Value::String(raw.to_string()));
+    }
+    ron_options().from_str(raw)
 }
 
 /// Sets `value` at `path` in the scenario's JSON tree (settings by name, list items by index or
@@ -480,7 +497,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
             let (key, raw) = o
                 .split_once('=')
                 .ok_or_else(|| fail("", format!("override `{o}`: expected key=value")))?;
-            let v: ron::Value = ron_options().from_str(raw).map_err(|e| {
+            let v = override_value(raw).map_err(|e| {
                 fail(
                     "",
                     format!("override `{o}`: `{raw}` is not a RON value ({})", e.code),

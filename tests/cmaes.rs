@@ -1,6 +1,6 @@
 //! Our CMA-ES against the tutorial's constants and the reference implementation's budgets.
 
-use sts_opt::optim::cmaes::{CmaEs, Strategy, TellError, minimize};
+use sts_opt::optim::cmaes::{CmaEs, Covariance, Strategy, TellError, minimize};
 use sts_opt::optim::testfns::{by_name, uniform_start};
 
 #[test]
@@ -175,4 +175,71 @@ fn a_zero_std_locks_a_coordinate() {
         let scores: Vec<f64> = xs.iter().map(|x| f(x)).collect();
         es.tell(&scores).unwrap();
     }
+}
+
+/// Evaluations CMA-ES with `covariance` needs to bring `function` below 1e-8 in `n` dimensions
+/// from a uniform start with σ0 = 2, or None within `budget`.
+fn evaluations_with(
+    covariance: Covariance,
+    function: &str,
+    n: usize,
+    seed: u64,
+    budget: u64,
+) -> Option<u64> {
+    let f = by_name(function).unwrap();
+    let mut es = CmaEs::new(
+        uniform_start(n, seed),
+        &vec![2.0; n],
+        vec![f64::NEG_INFINITY; n],
+        vec![f64::INFINITY; n],
+        None,
+        seed,
+    )
+    .with_covariance(covariance);
+    while es.evaluations < budget {
+        let xs = es.ask();
+        let scores: Vec<f64> = xs.iter().map(|x| f(x)).collect();
+        es.tell(&scores).unwrap();
+        if scores.iter().any(|&v| v < 1e-8) {
+            assert!(
+                covariance == Covariance::Full
+                    || es
+                        .cov
+                        .iter()
+                        .enumerate()
+                        .all(|(k, &c)| k % (n + 1) == 0 || c == 0.0),
+                "a diagonal covariance learnt a correlation"
+            );
+            return Some(es.evaluations);
+        }
+    }
+    None
+}
+
+#[test]
+fn a_diagonal_covariance_learns_separable_scales_faster() {
+    let (n, full_rates) = (40, Strategy::new(40, None));
+    let diagonal_rates = Strategy::with_covariance(n, None, Covariance::Diagonal);
+    let factor = (n as f64 + 2.0) / 3.0;
+    assert!((diagonal_rates.c1 - full_rates.c1 * factor).abs() < 1e-15);
+    assert!((diagonal_rates.cmu - full_rates.cmu * factor).abs() < 1e-15);
+    // 40-D ellipsoid, axis scales 1 to 1e3, to 1e-8. pycma 4.6 from uniform starts in [-4, 4],
+    // σ0 = 2, 5 seeds: full 48 045-49 710 evaluations, `CMA_diagonal` 8 910-10 485; ours (median
+    // of 3 seeds): full 48 255, diagonal 9 750.
+    let counts = |covariance| {
+        (1..=3)
+            .map(|seed| {
+                evaluations_with(covariance, "ellipsoid", n, seed, 100_000)
+                    .unwrap_or_else(|| panic!("{covariance:?}, seed {seed}: no 1e-8"))
+            })
+            .collect::<Vec<_>>()
+    };
+    let (full, diagonal) = (
+        median(counts(Covariance::Full)),
+        median(counts(Covariance::Diagonal)),
+    );
+    assert!(
+        diagonal * 3 < full && diagonal <= 12_000,
+        "diagonal {diagonal} evaluations vs full {full}"
+    );
 }

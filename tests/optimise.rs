@@ -7,6 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use sts_opt::evaluate::Evaluator;
 use sts_opt::objective::{Measures, ObjectiveSpec};
+use sts_opt::optim::cmaes::Covariance;
 use sts_opt::optim::run::{
     Outcome, Reporter, RunError, create_run_dir, drive, initial_checkpoint, read_checkpoint,
 };
@@ -166,9 +167,14 @@ fn overrides_change_settings_and_reject_unknown_keys() {
         &[
             "objective.task.weight=7.5",
             "controller.muscle_reflexes.0.delay=0.02",
+            "optimizer.population=None",
         ],
     );
     assert_eq!(s.spec.objective.task.weight, 7.5);
+    assert_eq!(
+        s.spec.optimizer.population, None,
+        "`None` is RON's, not a variant name"
+    );
     assert_eq!(s.spec.controller.muscle_reflexes[0].delay, 0.02);
     let e = load_scenario(
         &common::path("scenarios/baseline.ron"),
@@ -176,6 +182,23 @@ fn overrides_change_settings_and_reject_unknown_keys() {
     )
     .unwrap_err();
     assert!(e.message.contains("no setting `tsak`"), "{e}");
+}
+
+#[test]
+fn the_covariance_setting_reaches_the_optimiser_and_its_default_keeps_old_hashes() {
+    let load = |extra: &[&str]| quick("scenarios/baseline.ron", extra);
+    let (plain, full, diagonal) = (
+        load(&[]),
+        load(&["optimizer.covariance=Full"]),
+        load(&["optimizer.covariance=Diagonal"]),
+    );
+    // The default is left out of the recorded scenario, so runs begun before the setting existed
+    // still resume.
+    assert_eq!(plain.hash, full.hash);
+    assert_ne!(plain.hash, diagonal.hash);
+    let covariance = |s: &Scenario| initial_checkpoint(s).members[0].es.strategy.covariance;
+    assert_eq!(covariance(&plain), Covariance::Full);
+    assert_eq!(covariance(&diagonal), Covariance::Diagonal);
 }
 
 /// Writes `patch` (a `ScenarioPatch`; `BASE` stands for the absolute path of

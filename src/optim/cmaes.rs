@@ -1,5 +1,7 @@
 //! CMA-ES after Hansen, "The CMA Evolution Strategy: A Tutorial" (2016), with active (negative)
-//! weights, the h_σ stall rule, lazy eigendecomposition and box bounds by reflection.
+//! weights, the h_σ stall rule, lazy eigendecomposition and box bounds by reflection; optionally
+//! with a diagonal covariance (sep-CMA-ES, Ros & Hansen 2008) for controllers with hundreds of
+//! parameters.
 //!
 //! Ask/tell: [`CmaEs::ask`] samples λ candidates (reflected into the bounds), [`CmaEs::tell`]
 //! takes their scores and updates the distribution from the *unreflected* samples. The whole
@@ -11,9 +13,32 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+/// Which covariance matrix CMA-ES learns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Covariance {
+    /// The full n×n matrix (the tutorial): learns correlations, but its learning rates shrink as
+    /// 2/n², so over a few thousand evaluations of a controller with several hundred free
+    /// parameters it hardly leaves its start.
+    #[default]
+    Full,
+    /// Its diagonal only (sep-CMA-ES, Ros & Hansen 2008): no correlations, learning rates
+    /// (n + 2)/3 times the full ones, so per-parameter scales adapt within tens of generations.
+    Diagonal,
+}
+
+impl Covariance {
+    /// Whether this is the default (`Full`), which scenario files leave out.
+    pub fn is_full(&self) -> bool {
+        *self == Covariance::Full
+    }
+}
+
 /// Default strategy parameters for dimension n and population λ (tutorial Table 1, active CMA).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Strategy {
+    /// Covariance model the learning rates are set for.
+    #[serde(default)]
+    pub covariance: Covariance,
     /// Population size λ.
     pub lambda: usize,
     /// Parent number μ = ⌊λ/2⌋.
@@ -37,8 +62,14 @@ pub struct Strategy {
 }
 
 impl Strategy {
-    /// Default parameters; `lambda` None gives λ = 4 + ⌊3 ln n⌋.
+    /// Default parameters of the full covariance; `lambda` None gives λ = 4 + ⌊3 ln n⌋.
     pub fn new(n: usize, lambda: Option<usize>) -> Self {
+        Self::with_covariance(n, lambda, Covariance::Full)
+    }
+
+    /// Default parameters for `covariance`: for `Diagonal`, c1 and cμ of the full model times
+    /// (n + 2)/3 (cμ capped at 1 − c1), and the active weights scaled for those rates.
+    pub fn with_covariance(n: usize, lambda: Option<usize>, covariance: Covariance) -> Self {
         let nf = n as f64;
         let lambda = lambda
             .unwrap_or(4 + (3.0 * nf.ln()).floor() as usize)
@@ -60,10 +91,15 @@ impl Strategy {
         let cc = (4.0 + mueff / nf) / (nf + 4.0 + 2.0 * mueff / nf);
         let cs = (mueff + 2.0) / (nf + mueff + 5.0);
         let alpha_cov = 2.0;
-        let c1 = alpha_cov / ((nf + 1.3).powi(2) + mueff);
+        let rate_factor = match covariance {
+            Covariance::Full => 1.0,
+            Covariance::Diagonal => (nf + 2.0) / 3.0,
+        };
+        let c1 = alpha_cov / ((nf + 1.3).powi(2) + mueff) * rate_factor;
         let cmu = (1.0 - c1).min(
             alpha_cov * (0.25 + mueff - 2.0 + 1.0 / mueff)
-                / ((nf + 2.0).powi(2) + alpha_cov * mueff / 2.0),
+                / ((nf + 2.0).powi(2) + alpha_cov * mueff / 2.0)
+                * rate_factor,
         );
         let damps = 1.0 + 2.0 * (((mueff - 1.0) / (nf + 1.0)).sqrt() - 1.0).max(0.0) + cs;
         let alpha_mu = 1.0 + c1 / cmu;
@@ -85,6 +121,7 @@ impl Strategy {
             .collect();
         let chi_n = nf.sqrt() * (1.0 - 1.0 / (4.0 * nf) + 1.0 / (21.0 * nf * nf));
         Self {
+            covariance,
             lambda,
             mu,
             weights,
@@ -213,6 +250,13 @@ impl CmaEs {
         }
     }
 
+    /// The same start with covariance model `covariance` (`new` gives `Full`).
+    pub fn with_covariance(mut self, covariance: Covariance) -> Self {
+        self.strategy =
+            Strategy::with_covariance(self.dim().max(1), Some(self.strategy.lambda), covariance);
+        self
+    }
+
     /// Number of searched (unlocked) coordinates.
     pub fn dim(&self) -> usize {
         self.free.len()
@@ -292,13 +336,17 @@ impl CmaEs {
                 cov += *y * y.transpose() * (s.cmu * w);
             }
         }
-        self.cov = cov;
+        self.cov = match s.covariance {
+            Covariance::Full => cov,
+            Covariance::Diagonal => DMatrix::from_diagonal(&cov.diagonal()),
+        };
         self.sigma *= ((s.cs / s.damps) * (ps_norm / s.chi_n - 1.0)).exp();
         self.generation += 1;
         self.evaluations += scores.len() as u64;
         self.pending.clear();
-        if (self.evaluations - self.eigen_evaluations) as f64
-            > s.lambda as f64 / (s.c1 + s.cmu) / nf / 10.0
+        if s.covariance == Covariance::Diagonal
+            || (self.evaluations - self.eigen_evaluations) as f64
+                > s.lambda as f64 / (s.c1 + s.cmu) / nf / 10.0
         {
             self.update_eigen();
         }
@@ -307,6 +355,10 @@ impl CmaEs {
 
     fn update_eigen(&mut self) {
         self.eigen_evaluations = self.evaluations;
+        if self.strategy.covariance == Covariance::Diagonal {
+            self.d = self.cov.diagonal().map(|v| v.max(1e-300).sqrt());
+            return;
+        }
         let sym = (&self.cov + self.cov.transpose()) * 0.5;
         let eig = SymmetricEigen::new(sym.clone());
         self.cov = sym;

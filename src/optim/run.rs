@@ -171,7 +171,8 @@ fn new_round(s: &Scenario, mean: &[f64], round: usize) -> Vec<Member> {
                 s.params.upper(),
                 o.population,
                 member_seed(o.seed, round, k),
-            ),
+            )
+            .with_covariance(o.covariance),
             best_x: mean.to_vec(),
             best: None,
             generations: 0,
