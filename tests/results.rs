@@ -1,6 +1,6 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
-//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12, 17
-//! and 22 reproduce and stand.
+//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12, 17,
+//! 22 and 25 reproduce and stand.
 
 mod common;
 
@@ -223,6 +223,34 @@ fn continuation_step_22_reproduces_and_stands_at_the_finer_time_step() {
             from: 2.4,
             to: 4.4,
             limit: 100.0,
+        },
+    );
+}
+
+/// Step 25 (rect_fem_l's knee moment arm at 59 %, 0.0189 m, searched with the diagonal
+/// covariance): upright on two straight knees with both feet loaded from 2.1 to 3.5 s; then the
+/// pelvis tilts forward and it falls, given up at 4.143 s (README).
+#[test]
+fn continuation_step_25_reproduces_and_stands_with_half_the_rect_fem_offset() {
+    assert_stands(
+        &replay_step(
+            "25_rect_fem_50_standing_diagonal",
+            "4.143 s simulated; given up at t = 4.143 s",
+        ),
+        Hold {
+            from: 2.1,
+            to: 3.5,
+            limit: 0.94,
+        },
+        Hold {
+            from: 2.1,
+            to: 3.5,
+            limit: 5.0,
+        },
+        Hold {
+            from: 2.1,
+            to: 3.5,
+            limit: 150.0,
         },
     );
 }
