@@ -756,9 +756,19 @@ fn run(cli: Cli) -> Result<()> {
                 overrides.push(format!("optimizer.init_use_values={init_values}"));
             }
             let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
-            for n in &s.unmatched_init {
+            for n in &s.init_report.unmatched {
                 eprintln!(
                     "warning: init file parameter `{n}` matches no parameter of the scenario"
+                );
+            }
+            for c in &s.init_report.clamped {
+                eprintln!(
+                    "warning: init file starts `{}` at {}, outside its bounds [{}, {}]: it starts at {} instead",
+                    c.name,
+                    c.value,
+                    c.min,
+                    c.max,
+                    c.value.clamp(c.min, c.max)
                 );
             }
             let name = name.unwrap_or_else(default_run_name);

@@ -169,10 +169,11 @@ impl ParameterSpace {
     /// (`phase1.vasti_r.KL` ← `phase1.vasti.KL`), so a symmetric result initialises both sides of
     /// an asymmetric scenario; a standing-phase gain the file lacks takes its phase-2 entry
     /// (`phase3.vasti_r.KL` ← `phase2.vasti_r.KL`), so that a two-phase result starts a
-    /// three-phase controller with the same behaviour. Returns the file's names that match no
-    /// parameter.
-    pub fn apply_init(&mut self, file: &ParFile, use_values: bool) -> Vec<String> {
+    /// three-phase controller with the same behaviour. Reports the file's names that match no
+    /// parameter and the start values that lay outside their bounds.
+    pub fn apply_init(&mut self, file: &ParFile, use_values: bool) -> InitReport {
         let mut used = vec![false; file.entries.len()];
+        let mut clamped = Vec::new();
         let find = |name: &str| {
             let exact = file.entries.iter().position(|e| e.name == name);
             exact.or_else(|| {
@@ -189,17 +190,50 @@ impl ParameterSpace {
             if let Some(k) = found {
                 let e = &file.entries[k];
                 used[k] = true;
-                p.mean = if use_values { e.value } else { e.mean }.clamp(p.min, p.max);
+                let start = if use_values { e.value } else { e.mean };
+                p.mean = start.clamp(p.min, p.max);
+                if p.mean != start {
+                    clamped.push(ClampedStart {
+                        name: p.name.clone(),
+                        value: start,
+                        min: p.min,
+                        max: p.max,
+                    });
+                }
                 p.std = e.std.max(0.0);
             }
         }
-        file.entries
+        let unmatched = file
+            .entries
             .iter()
             .zip(used)
             .filter(|(_, u)| !u)
             .map(|(e, _)| e.name.clone())
-            .collect()
+            .collect();
+        InitReport { unmatched, clamped }
     }
+}
+
+/// What [`ParameterSpace::apply_init`] could not take as given.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct InitReport {
+    /// The file's names that match no parameter.
+    pub unmatched: Vec<String>,
+    /// Start values outside their parameter's bounds, which start at the nearer bound instead.
+    pub clamped: Vec<ClampedStart>,
+}
+
+/// A start value moved into its parameter's bounds.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ClampedStart {
+    /// The parameter.
+    pub name: String,
+    /// The value the init file gave.
+    pub value: f64,
+    /// The parameter's lower bound.
+    pub min: f64,
+    /// The parameter's upper bound.
+    pub max: f64,
 }
 
 /// A parameter name with the side suffixes removed from its muscle part:

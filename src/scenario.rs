@@ -292,8 +292,9 @@ pub struct Scenario {
     pub layout: ControllerLayout,
     /// Optimised prosthetic joints.
     pub prosthesis: Vec<ProsthesisBinding>,
-    /// `.par` names that matched no parameter (from `init_file`).
-    pub unmatched_init: Vec<String>,
+    /// What `init_file` could not give as written: names that matched no parameter, start
+    /// values moved into their bounds.
+    pub init_report: crate::params::InitReport,
     /// FNV-1a hash of the resolved scenario text, for the record.
     pub hash: u64,
     /// The overrides applied, as given.
@@ -523,14 +524,14 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
     Measures::new(&spec.objective, &model).map_err(|e| fail("objective", e.to_string()))?;
     check_settings(&spec).map_err(|(needle, msg)| fail(&needle, msg))?;
     let mut params = params;
-    let mut unmatched_init = Vec::new();
+    let mut init_report = crate::params::InitReport::default();
     if let Some(init) = &spec.optimizer.init_file {
         let p = dir.join(init);
         let text = std::fs::read_to_string(&p)
             .map_err(|e| fail(init, format!("init_file `{}`: {e}", p.display())))?;
         let par = crate::params::ParFile::parse(&text, &p.display().to_string())
             .map_err(|e| fail(init, e.to_string()))?;
-        unmatched_init = params.apply_init(&par, spec.optimizer.init_use_values);
+        init_report = params.apply_init(&par, spec.optimizer.init_use_values);
     }
     let resolved = resolved_ron(&spec);
     Ok(Scenario {
@@ -542,7 +543,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         params,
         layout,
         prosthesis,
-        unmatched_init,
+        init_report,
         overrides: overrides.to_vec(),
     })
 }

@@ -89,8 +89,27 @@ fn par_files_round_trip_bit_exactly() {
         mean: 1.0,
         std: 0.0,
     });
-    let unmatched = space.apply_init(&init, false);
-    assert_eq!(unmatched, vec!["phase1.no_such.KL".to_string()]);
+    let report = space.apply_init(&init, false);
+    assert_eq!(report.unmatched, vec!["phase1.no_such.KL".to_string()]);
+    assert!(report.clamped.is_empty(), "{:?}", report.clamped);
+
+    let k = space.index("prosthesis.knee.stiffness").unwrap();
+    let (lo, hi) = (space.params[k].min, space.params[k].max);
+    init.entries[k].mean = hi + 1.0;
+    let report = space.apply_init(&init, false);
+    assert_eq!(
+        report.clamped,
+        vec![sts_opt::params::ClampedStart {
+            name: "prosthesis.knee.stiffness".into(),
+            value: hi + 1.0,
+            min: lo,
+            max: hi,
+        }]
+    );
+    assert_eq!(
+        space.params[k].mean, hi,
+        "an out-of-bounds start is clamped"
+    );
     assert!(matches!(
         ParFile::parse("a 1 2 3\nb x 1 1\n", "f.par"),
         Err(ParamError::Format { line: 2, .. })
@@ -257,7 +276,7 @@ fn a_scenario_patch_sets_by_path_and_name_and_appends_to_lists() {
         init.ends_with("start.par") && init.contains("sts-opt-optimise"),
         "{init}"
     );
-    assert!(s.unmatched_init.is_empty(), "{:?}", s.unmatched_init);
+    assert!(s.init_report.unmatched.is_empty(), "{:?}", s.init_report);
     // The appended reflex adds P0, KP and KV for both phases; the rest comes from the base.
     assert_eq!(
         s.spec.controller.vestibular.len(),
@@ -830,8 +849,8 @@ fn a_symmetric_result_initialises_both_sides_of_the_prosthesis_scenario() {
     let mut space = load_scenario(&common::path("scenarios/prosthesis.ron"), &[])
         .unwrap()
         .params;
-    let unmatched = space.apply_init(&par, true);
-    assert!(unmatched.is_empty(), "{unmatched:?}");
+    let report = space.apply_init(&par, true);
+    assert!(report.unmatched.is_empty(), "{report:?}");
     let v = |s: &ParameterSpace, n: &str| s.params[s.index(n).unwrap()].mean;
     let expected = values[b.params.index("phase1.hamstrings.KL").unwrap()];
     assert_eq!(v(&space, "phase1.hamstrings_r.KL"), expected);

@@ -549,7 +549,8 @@ pub fn create_run_dir(s: &Scenario, root: &Path, name: &str) -> Result<PathBuf, 
         "seed": s.spec.optimizer.seed,
         "overrides": s.overrides,
         "parameters": s.params.len(),
-        "unmatched_init_names": s.unmatched_init,
+        "unmatched_init_names": s.init_report.unmatched,
+        "clamped_init": s.init_report.clamped,
         "start_time": utc_now(),
     });
     let p = dir.join("run.json");
