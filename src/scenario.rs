@@ -224,9 +224,10 @@ enum ScenarioFile {
 /// A scenario written as the changes to a base scenario (a step of a continuation, a variant of
 /// a study): `set` replaces settings by path, as `key=value` overrides do (`optimizer.population`,
 /// `objective.ranges.prosthetic_knee_straight.weight`), in sorted path order, so that a whole
-/// group is replaced before a path inside it; then `append` adds items to lists
-/// (`controller.vestibular`). Paths set here (`model`, `optimizer.init_file`) are relative to
-/// this file.
+/// group is replaced before a path inside it; then `remove` takes items out of lists (every item
+/// that has all the fields of one of the given patterns: `(target: "vasti_l")`); then `append`
+/// adds items to lists (`controller.vestibular`). Paths set here (`model`,
+/// `optimizer.init_file`) are relative to this file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioPatch {
@@ -235,6 +236,10 @@ pub struct ScenarioPatch {
     /// Settings replaced, by path.
     #[serde(default)]
     pub set: std::collections::BTreeMap<String, ron::Value>,
+    /// Items removed from lists, by the path of the list: each pattern removes every item whose
+    /// fields include all of the pattern's, and must remove at least one.
+    #[serde(default)]
+    pub remove: std::collections::BTreeMap<String, Vec<ron::Value>>,
     /// Items appended to lists, by the path of the list.
     #[serde(default)]
     pub append: std::collections::BTreeMap<String, Vec<ron::Value>>,
@@ -356,6 +361,23 @@ fn set_path(
     Ok(())
 }
 
+/// Whether a list item matches a `remove` pattern: an item with every field of a pattern that is a
+/// group of settings, or one equal to a pattern that is a value. Numbers compare by value, so that
+/// `10` matches `10.0`.
+fn has_fields(item: &serde_json::Value, pattern: &serde_json::Value) -> bool {
+    use serde_json::Value::{Array, Number, Object};
+    match (item, pattern) {
+        (Object(item), Object(pattern)) => pattern
+            .iter()
+            .all(|(k, p)| item.get(k).is_some_and(|v| has_fields(v, p))),
+        (Array(item), Array(pattern)) => {
+            item.len() == pattern.len() && item.iter().zip(pattern).all(|(v, p)| has_fields(v, p))
+        }
+        (Number(a), Number(b)) => a.as_f64() == b.as_f64(),
+        _ => item == pattern,
+    }
+}
+
 /// The node at `path` in the scenario's JSON tree: settings by name, list items by index or by
 /// their `name` (`objective.ranges.ankle_angle`). With `create_last`, a last key the tree lacks
 /// is added (an optional setting the file left out; deserialising the tree then rejects a key
@@ -460,6 +482,25 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
     for (key, value) in &patch.set {
         set_path(&mut tree, key, value, &format!("set `{key}`"))
             .map_err(|m| fail(&format!("\"{key}\""), m))?;
+    }
+    for (key, patterns) in &patch.remove {
+        let at = format!("\"{key}\"");
+        let list =
+            lookup(&mut tree, key, false).map_err(|m| fail(&at, format!("remove `{key}`: {m}")))?;
+        let serde_json::Value::Array(list) = list else {
+            return Err(fail(&at, format!("remove `{key}`: not a list")));
+        };
+        for pattern in patterns {
+            let pattern = serde_json::to_value(pattern).map_err(|e| fail(&at, e.to_string()))?;
+            let before = list.len();
+            list.retain(|item| !has_fields(item, &pattern));
+            if list.len() == before {
+                return Err(fail(
+                    &at,
+                    format!("remove `{key}`: no item matches {pattern}"),
+                ));
+            }
+        }
     }
     for (key, items) in &patch.append {
         let at = format!("\"{key}\"");

@@ -288,6 +288,64 @@ fn a_scenario_patch_sets_by_path_and_name_and_appends_to_lists() {
 }
 
 #[test]
+fn a_scenario_patch_removes_list_items_by_their_fields() {
+    let base = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
+    let s = load_patch(
+        "patch-remove",
+        r#"ScenarioPatch(
+    base: "BASE",
+    remove: {
+        "controller.muscle_reflexes": [(target: "tib_ant_r"), (source: "hamstrings_r", delay: 0.02)],
+        "controller.vestibular": [(target: "psoas_r", KP: (0.05, 0.01, -10, 10))],
+    },
+)"#,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let reflexes = |sc: &Scenario| {
+        let r = &sc.spec.controller.muscle_reflexes;
+        r.iter()
+            .map(|r| (r.target.clone(), r.source.clone(), r.delay))
+            .collect::<Vec<_>>()
+    };
+    let kept: Vec<_> = reflexes(&base)
+        .into_iter()
+        .filter(|(target, source, _)| {
+            target != "tib_ant_r" && source.as_deref() != Some("hamstrings_r")
+        })
+        .collect();
+    assert!(kept.len() + 3 < base.spec.controller.muscle_reflexes.len());
+    assert_eq!(reflexes(&s), kept, "the others stay, in their order");
+    assert_eq!(
+        s.spec.controller.vestibular.len(),
+        base.spec.controller.vestibular.len() - 1
+    );
+    assert!(
+        s.spec
+            .controller
+            .vestibular
+            .iter()
+            .all(|v| v.target != "psoas_r")
+    );
+    let none = load_patch(
+        "patch-remove-none",
+        "ScenarioPatch(\n    base: \"BASE\",\n    remove: {\n        \"controller.vestibular\": [(target: \"soleus_r\", delay: 0.5)],\n    },\n)",
+    )
+    .unwrap_err();
+    assert!(
+        none.message.contains("no item matches") && none.line == 4,
+        "{none}"
+    );
+    // Step 6 is written as a patch on step 5 that removes the reflexes of the muscles its model
+    // lacks; it resolves to the complete file it replaced (commit 57238e8), hash and all.
+    let step6 = load_scenario(
+        &common::path("scenarios/continuation/6_muscles_removed.ron"),
+        &[],
+    )
+    .unwrap();
+    assert_eq!(step6.hash, 0xe5fd_0d29_89a1_4389);
+}
+
+#[test]
 fn bad_scenario_patches_are_located_errors() {
     let unknown = load_patch(
         "patch-unknown",
