@@ -233,9 +233,10 @@ enum ScenarioFile {
 pub struct ScenarioPatch {
     /// Base scenario file, relative to this file (itself a scenario or a patch).
     pub base: String,
-    /// Settings replaced, by path.
+    /// Settings replaced, by path: each value as written, read as an override's value is, so
+    /// that a bare variant name (`Diagonal`) keeps its name.
     #[serde(default)]
-    pub set: std::collections::BTreeMap<String, ron::Value>,
+    pub set: std::collections::BTreeMap<String, Box<ron::value::RawValue>>,
     /// Items removed from lists, by the path of the list: each pattern removes every item whose
     /// fields include all of the pattern's, and must remove at least one.
     #[serde(default)]
@@ -333,8 +334,9 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// An override's value: RON, except that a bare capitalised name other than `None`
-/// (`Diagonal`) is an enum variant and stays its name, which RON's untyped value would drop.
+/// An override's or a patch setting's value: RON, except that a bare capitalised name other than
+/// `None` (`Diagonal`) is an enum variant and stays its name, which RON's untyped value would
+/// drop.
 fn override_value(raw: &str) -> Result<ron::Value, ron::error::SpannedError> {
     let is_variant = raw != "None"
         && raw.chars().next().is_some_and(|c| c.is_ascii_uppercase())
@@ -479,9 +481,11 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
     let base = read_spec(&base_path, &base_text, depth + 1)?;
     let mut tree = serde_json::to_value(&base).map_err(|e| fail("", e.to_string()))?;
     // Errors point at the quoted path in the patch file.
-    for (key, value) in &patch.set {
-        set_path(&mut tree, key, value, &format!("set `{key}`"))
-            .map_err(|m| fail(&format!("\"{key}\""), m))?;
+    for (key, raw) in &patch.set {
+        let at = format!("\"{key}\"");
+        let value = override_value(raw.get_ron().trim())
+            .map_err(|e| fail(&at, format!("set `{key}`: {e}")))?;
+        set_path(&mut tree, key, &value, &format!("set `{key}`")).map_err(|m| fail(&at, m))?;
     }
     for (key, patterns) in &patch.remove {
         let at = format!("\"{key}\"");

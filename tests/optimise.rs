@@ -13,7 +13,7 @@ use sts_opt::optim::run::{
 };
 use sts_opt::params::{ParFile, ParamError, ParamInit, ParameterSpace};
 use sts_opt::reflex::{ControllerLayout, MuscleReflexLayout, VestibularLayout};
-use sts_opt::scenario::{Scenario, load_scenario};
+use sts_opt::scenario::{Scenario, fnv1a, load_scenario};
 use sts_opt::sim::{Controller, SimState};
 
 fn tmp(name: &str) -> PathBuf {
@@ -218,6 +218,13 @@ fn the_covariance_setting_reaches_the_optimiser_and_its_default_keeps_old_hashes
     let covariance = |s: &Scenario| initial_checkpoint(s).members[0].es.strategy.covariance;
     assert_eq!(covariance(&plain), Covariance::Full);
     assert_eq!(covariance(&diagonal), Covariance::Diagonal);
+    // A patch sets a variant by its bare name, as an override does, or by its string.
+    for value in ["Diagonal", "\"Diagonal\""] {
+        let patch =
+            format!(r#"ScenarioPatch(base: "BASE", set: {{ "optimizer.covariance": {value} }})"#);
+        let s = load_patch("patch-variant", &patch).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(covariance(&s), Covariance::Diagonal, "{value}");
+    }
 }
 
 /// Writes `patch` (a `ScenarioPatch`; `BASE` stands for the absolute path of
@@ -336,13 +343,16 @@ fn a_scenario_patch_removes_list_items_by_their_fields() {
         "{none}"
     );
     // Step 6 is written as a patch on step 5 that removes the reflexes of the muscles its model
-    // lacks; it resolves to the complete file it replaced (commit 57238e8), hash and all.
+    // lacks; it resolves to the complete file it replaced (commit 57238e8): the hash of that
+    // file's resolved text, with the absolute paths made relative to the repository.
     let step6 = load_scenario(
         &common::path("scenarios/continuation/6_muscles_removed.ron"),
         &[],
     )
     .unwrap();
-    assert_eq!(step6.hash, 0xe5fd_0d29_89a1_4389);
+    let root = common::path("").display().to_string();
+    let relative = step6.resolved_text().replace(&root, "ROOT/");
+    assert_eq!(fnv1a(relative.as_bytes()), 0xada9_57b2_8d9f_91c5);
 }
 
 #[test]
