@@ -363,6 +363,18 @@ fn set_path(
     Ok(())
 }
 
+/// The list at `path` in the scenario's JSON tree, for a patch's `remove` or `append` (`op`).
+fn list_at<'a>(
+    tree: &'a mut serde_json::Value,
+    path: &str,
+    op: &str,
+) -> Result<&'a mut Vec<serde_json::Value>, String> {
+    match lookup(tree, path, false).map_err(|m| format!("{op} `{path}`: {m}"))? {
+        serde_json::Value::Array(list) => Ok(list),
+        _ => Err(format!("{op} `{path}`: not a list")),
+    }
+}
+
 /// Whether a list item matches a `remove` pattern: an item with every field of a pattern that is a
 /// group of settings, or one equal to a pattern that is a value. Numbers compare by value, so that
 /// `10` matches `10.0`.
@@ -489,11 +501,7 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
     }
     for (key, patterns) in &patch.remove {
         let at = format!("\"{key}\"");
-        let list =
-            lookup(&mut tree, key, false).map_err(|m| fail(&at, format!("remove `{key}`: {m}")))?;
-        let serde_json::Value::Array(list) = list else {
-            return Err(fail(&at, format!("remove `{key}`: not a list")));
-        };
+        let list = list_at(&mut tree, key, "remove").map_err(|m| fail(&at, m))?;
         for pattern in patterns {
             let pattern = serde_json::to_value(pattern).map_err(|e| fail(&at, e.to_string()))?;
             let before = list.len();
@@ -508,11 +516,7 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
     }
     for (key, items) in &patch.append {
         let at = format!("\"{key}\"");
-        let list =
-            lookup(&mut tree, key, false).map_err(|m| fail(&at, format!("append `{key}`: {m}")))?;
-        let serde_json::Value::Array(list) = list else {
-            return Err(fail(&at, format!("append `{key}`: not a list")));
-        };
+        let list = list_at(&mut tree, key, "append").map_err(|m| fail(&at, m))?;
         for item in items {
             list.push(serde_json::to_value(item).map_err(|e| fail(&at, e.to_string()))?);
         }
