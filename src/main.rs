@@ -174,6 +174,9 @@ enum Command {
         /// Frames written per simulated second.
         #[arg(long, default_value_t = 100.0)]
         rate: f64,
+        /// Overrides of scenario settings, as for `run`: the same parameters under other
+        /// conditions (`objective.duration=7`; `model=models/x.ron`, relative to the scenario).
+        overrides: Vec<String>,
     },
     /// Write report.md, analysis.json and SVG plots (joint angles on normalised time, contact
     /// forces, activations, muscle forces, knee moment–angle with its fit, optimisation history)
@@ -190,6 +193,8 @@ enum Command {
         /// A baseline report's analysis.json: adds the compensation table (this model against it).
         #[arg(long)]
         baseline: Option<PathBuf>,
+        /// Overrides of scenario settings, as for `eval`.
+        overrides: Vec<String>,
     },
     /// Write the model as an OpenSim 4 .osim file (bodies, CustomJoints with our DoF names, axes,
     /// order and ranges, Millard2012EquilibriumMuscles, contact spheres and ground half-space,
@@ -367,6 +372,7 @@ fn read_par(input: &Path) -> Result<(ParFile, PathBuf)> {
 fn scenario_and_values(
     input: &Path,
     scenario: Option<PathBuf>,
+    overrides: &[String],
 ) -> Result<(sts_opt::scenario::Scenario, Vec<f64>, PathBuf)> {
     let (par, par_path) = read_par(input)?;
     let scenario = scenario.unwrap_or_else(|| {
@@ -375,7 +381,7 @@ fn scenario_and_values(
             .unwrap_or(Path::new("."))
             .join("scenario.ron")
     });
-    let s = load_scenario(&scenario, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let s = load_scenario(&scenario, overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
     let (x, missing) = s.params.values_from(&par);
     let unknown: Vec<&str> = par
         .entries
@@ -962,6 +968,7 @@ fn run(cli: Cli) -> Result<()> {
             scenario,
             out,
             baseline,
+            overrides,
         } => {
             let baseline: Option<sts_opt::report::Analysis> = match baseline {
                 Some(p) => Some(
@@ -973,7 +980,7 @@ fn run(cli: Cli) -> Result<()> {
                 ),
                 None => None,
             };
-            let (s, x, _) = scenario_and_values(&input, scenario)?;
+            let (s, x, _) = scenario_and_values(&input, scenario, &overrides)?;
             let out = out.unwrap_or_else(|| {
                 if input.is_dir() {
                     input.join("report")
@@ -1022,8 +1029,9 @@ fn run(cli: Cli) -> Result<()> {
             scenario,
             out,
             rate,
+            overrides,
         } => {
-            let (s, x, _) = scenario_and_values(&input, scenario)?;
+            let (s, x, _) = scenario_and_values(&input, scenario, &overrides)?;
             let interval = ((1.0 / rate) / s.model.time_step).round().max(1.0) as u64;
             let name = s.model.name.clone();
             let ev = Evaluator::new(s);

@@ -288,6 +288,24 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     .unwrap();
     assert_eq!(score["total"], cp["best"]["score"]["total"]);
     assert!(eval_dir.join("trajectory.sto").exists());
+
+    // eval takes overrides as run does: the same parameters over a shorter horizon.
+    let short_dir = root.join("eval-short");
+    let out = sts_opt(&[
+        "eval",
+        dir("straight").to_str().unwrap(),
+        "--out",
+        short_dir.to_str().unwrap(),
+        "objective.duration=0.125",
+    ]);
+    assert_succeeded(&out);
+    let short: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(short_dir.join("score.json")).unwrap())
+            .unwrap();
+    let time = |v: &serde_json::Value| v["simulated_time"].as_f64().unwrap();
+    assert!((time(&score) - 0.25).abs() < 1e-9, "{score}");
+    assert!((time(&short) - 0.125).abs() < 1e-9, "{short}");
+    assert_ne!(short["total"], score["total"]);
 }
 
 #[test]
