@@ -547,12 +547,9 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
             let (key, raw) = o
                 .split_once('=')
                 .ok_or_else(|| fail("", format!("override `{o}`: expected key=value")))?;
-            let v = override_value(raw).map_err(|e| {
-                fail(
-                    "",
-                    format!("override `{o}`: `{raw}` is not a RON value ({})", e.code),
-                )
-            })?;
+            // Text that is not RON is a string (a path: `model=models/x.ron`); a setting of
+            // another type still rejects it when the tree is read back.
+            let v = override_value(raw).unwrap_or_else(|_| ron::Value::String(raw.to_string()));
             set_path(&mut tree, key, &v, &format!("override `{o}`")).map_err(|m| fail("", m))?;
         }
         spec = serde_json::from_value(tree)

@@ -201,6 +201,23 @@ fn overrides_change_settings_and_reject_unknown_keys() {
     )
     .unwrap_err();
     assert!(e.message.contains("no setting `tsak`"), "{e}");
+    // A value that is not RON is a string: a path needs no quotes, and a number setting still
+    // refuses it.
+    let s = quick(
+        "scenarios/baseline.ron",
+        &["model=models/continuation/c0_passive_joints.ron"],
+    );
+    assert!(
+        s.spec.model.ends_with("c0_passive_joints.ron"),
+        "{}",
+        s.spec.model
+    );
+    let e = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &["optimizer.population=1O".into()],
+    )
+    .unwrap_err();
+    assert!(e.message.contains("invalid type: string \"1O\""), "{e}");
 }
 
 #[test]
