@@ -254,3 +254,28 @@ fn continuation_step_25_reproduces_and_stands_with_half_the_rect_fem_offset() {
         },
     );
 }
+
+/// Step 27 (rect_fem_l's knee moment arm at 53 %, 0.0169 m, phase 3 searched at half its stds):
+/// it stays up for the whole 5 s, upright on a straight prosthetic knee with both feet loaded
+/// from 2.2 s to the end (README).
+#[test]
+fn continuation_step_27_reproduces_and_stands_to_the_end() {
+    assert_stands(
+        &replay_step("27_rect_fem_44_standing_diagonal", FULL_LENGTH),
+        Hold {
+            from: 2.2,
+            to: 5.0,
+            limit: 0.92,
+        },
+        Hold {
+            from: 2.2,
+            to: 5.0,
+            limit: 5.0,
+        },
+        Hold {
+            from: 2.2,
+            to: 5.0,
+            limit: 75.0,
+        },
+    );
+}
