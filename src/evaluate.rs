@@ -1,5 +1,6 @@
 //! One evaluation: bind a parameter vector to the scenario's controller and prosthesis, simulate
-//! the rise from the settled seated state, and score it. Deterministic: the same vector always
+//! the rise from the settled seated state, and score it (on the scenario's model, and on each of
+//! its `also_scored_on` models, whose scores it averages). Deterministic: the same vector always
 //! gives the bitwise same score.
 
 use crate::objective::{End, Measures, Score};
@@ -7,11 +8,30 @@ use crate::output::{Table, record_row, trajectory_labels};
 use crate::scenario::Scenario;
 use crate::sim::Simulation;
 
-/// Evaluates parameter vectors of one scenario; holds the settled template simulation.
+/// Evaluates parameter vectors of one scenario; holds the settled template simulations.
 pub struct Evaluator {
     scenario: Scenario,
-    template: Simulation,
+    template: Settled,
+    /// One per `also_scored_on` model, in order.
+    also: Vec<Settled>,
+}
+
+/// A model settled in the chair, cloned by every evaluation on it.
+struct Settled {
+    simulation: Simulation,
+    /// Centre-of-mass height when settled (m), the reference of the fall test.
     initial_com_height: f64,
+}
+
+impl Settled {
+    fn new(model: std::sync::Arc<crate::model::Model>) -> Self {
+        let simulation = Simulation::new(model);
+        let initial_com_height = simulation.state().com.y;
+        Self {
+            simulation,
+            initial_com_height,
+        }
+    }
 }
 
 /// Simulated time (s) between two checks of a candidate's score bound against its cutoff.
@@ -21,14 +41,19 @@ pub const CUT_CHECK_INTERVAL: f64 = 0.01;
 pub const PER_DEG_TO_PER_RAD: f64 = 180.0 / std::f64::consts::PI;
 
 impl Evaluator {
-    /// Settles the scenario's model once; every evaluation starts from a clone of that state.
+    /// Settles the scenario's models once; every evaluation starts from a clone of that state.
     pub fn new(scenario: Scenario) -> Self {
-        let template = Simulation::new(scenario.model.clone());
-        let initial_com_height = template.state().com.y;
+        let template = Settled::new(scenario.model.clone());
+        let also = scenario
+            .also_models
+            .iter()
+            .cloned()
+            .map(Settled::new)
+            .collect();
         Self {
             scenario,
             template,
-            initial_com_height,
+            also,
         }
     }
 
@@ -59,8 +84,46 @@ impl Evaluator {
         (score, table)
     }
 
-    fn run(
+    /// The score on the scenario's model (recorded, if asked; its terms, time and friction
+    /// reversals are the ones reported), averaged with the scores on the `also_scored_on` models. Scores are never negative, so once the sum so far exceeds the
+    /// cutoff times the number of models the mean does too, and the rest are not simulated; each
+    /// model's own cutoff is what is left of that sum.
+    fn run(&self, x: &[f64], recording: Option<(&mut Table, u64)>, cutoff: Option<f64>) -> Score {
+        if self.also.is_empty() {
+            return self.run_on(&self.template, x, recording, cutoff);
+        }
+        let models = (1 + self.also.len()) as f64;
+        let budget = cutoff.map(|c| c * models);
+        let mut score = self.run_on(&self.template, x, recording, budget);
+        let mut sum = score.total;
+        for (settled, name) in self.also.iter().zip(&self.scenario.spec.also_scored_on) {
+            if let (Some(b), Some(c)) = (budget, cutoff)
+                && sum > b
+            {
+                score.reason.get_or_insert_with(|| {
+                    format!(
+                        "cut before {name}: mean at least {:.4}, above the cutoff {c:.4}",
+                        sum / models
+                    )
+                });
+                break;
+            }
+            let other = self.run_on(settled, x, None, budget.map(|b| b - sum));
+            sum += other.total;
+            score.also_scored.push(other.total);
+            if score.reason.is_none()
+                && let Some(r) = other.reason
+            {
+                score.reason = Some(format!("on {name}: {r}"));
+            }
+        }
+        score.total = sum / models;
+        score
+    }
+
+    fn run_on(
         &self,
+        settled: &Settled,
         x: &[f64],
         mut recording: Option<(&mut Table, u64)>,
         cutoff: Option<f64>,
@@ -72,6 +135,7 @@ impl Evaluator {
             simulated_time: time,
             reason: Some(reason),
             friction_reversals: 0,
+            also_scored: Vec::new(),
         };
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
             return failure(
@@ -79,7 +143,7 @@ impl Evaluator {
                 0.0,
             );
         }
-        let mut sim = self.template.clone();
+        let mut sim = settled.simulation.clone();
         for b in &s.prosthesis {
             sim.set_passive_joint(
                 b.passive_joint,
@@ -108,7 +172,7 @@ impl Evaluator {
             }
             measures.update(&model, sim.state(), dt);
             let t = sim.state().time;
-            if measures.fallen(sim.state(), self.initial_com_height) {
+            if measures.fallen(sim.state(), settled.initial_com_height) {
                 end = End::Fell(format!(
                     "fell at t = {t:.3} s (COM below {} of its initial height)",
                     s.spec.objective.fall_fraction

@@ -1060,6 +1060,13 @@ fn run(cli: Cli) -> Result<()> {
             for t in &score.terms {
                 println!("  {:<20} {:>14.6} -> {:.6}", t.name, t.value, t.weighted);
             }
+            for (total, model) in score
+                .also_scored
+                .iter()
+                .zip(&ev.scenario().spec.also_scored_on)
+            {
+                println!("  also scored on {model}: {total:?} (the score is the mean)");
+            }
             println!(
                 "  friction reversals {} (a friction force > {} N flipping direction between two steps; \
                  many mean chatter: use a smaller time step)",

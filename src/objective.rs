@@ -193,6 +193,11 @@ pub struct Score {
     /// a numerical-health figure, not a term; a rise whose feet chatter is not to be trusted.
     #[serde(default)]
     pub friction_reversals: u64,
+    /// Totals on the scenario's `also_scored_on` models, in their order; `total` is then the mean
+    /// of the scenario model's own total (the sum of `terms`) and these. Shorter than the list
+    /// when the candidate was cut before the last.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub also_scored: Vec<f64>,
 }
 
 /// A resolved range term.
@@ -568,6 +573,7 @@ impl Measures {
                 simulated_time: self.time,
                 reason: Some(reason),
                 friction_reversals: 0,
+                also_scored: Vec::new(),
             };
         }
         let s = &self.spec;
@@ -667,6 +673,7 @@ impl Measures {
             simulated_time: self.time,
             reason,
             friction_reversals: 0,
+            also_scored: Vec::new(),
         }
     }
 }

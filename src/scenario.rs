@@ -201,6 +201,12 @@ pub struct ScenarioSpec {
     pub name: String,
     /// Model file, relative to the scenario file.
     pub model: String,
+    /// Other model files (relative to the scenario file) every candidate is also scored on, for
+    /// a result that holds beyond one model (the next step of a continuation, another time
+    /// step): the score is the mean of the totals on `model` and on these. Each must have the
+    /// same DoFs, muscles, actuators and passive joints, by name and in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub also_scored_on: Vec<String>,
     /// Controller.
     pub controller: ControllerSpec,
     /// Optimised prosthetic joints.
@@ -292,6 +298,8 @@ pub struct Scenario {
     pub model_path: PathBuf,
     /// The model.
     pub model: Arc<Model>,
+    /// The `also_scored_on` models, in order.
+    pub also_models: Vec<Arc<Model>>,
     /// Free parameters.
     pub params: ParameterSpace,
     /// Controller layout.
@@ -451,6 +459,9 @@ fn make_paths_absolute(spec: &mut ScenarioSpec, file: &Path) {
         std::fs::canonicalize(&p).unwrap_or(p).display().to_string()
     };
     spec.model = absolute(&spec.model);
+    for m in &mut spec.also_scored_on {
+        *m = absolute(m);
+    }
     if let Some(init) = spec.optimizer.init_file.take() {
         spec.optimizer.init_file = Some(absolute(&init));
     }
@@ -565,6 +576,11 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         )
     })?;
     let model = loaded.model;
+    let also_models = spec
+        .also_scored_on
+        .iter()
+        .map(|path| load_also_scored(path, &model).map_err(|m| fail(path, m)))
+        .collect::<Result<Vec<_>, _>>()?;
     let (params, layout, prosthesis) =
         build_parameters(&spec, &model).map_err(|(needle, msg)| fail(&needle, msg))?;
     Measures::new(&spec.objective, &model).map_err(|e| fail("objective", e.to_string()))?;
@@ -586,12 +602,44 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         path: path.to_path_buf(),
         model_path,
         model: Arc::new(model),
+        also_models,
         params,
         layout,
         prosthesis,
         init_report,
         overrides: overrides.to_vec(),
     })
+}
+
+/// Loads an `also_scored_on` model and checks that the scenario's parameters mean the same on
+/// it as on the scenario's model: the same DoFs, muscles, actuators and passive joints (by the
+/// names of their DoFs), by name and in order.
+fn load_also_scored(path: &str, model: &Model) -> Result<Arc<Model>, String> {
+    let other = load_model(Path::new(path))
+        .map_err(|e| format!("also_scored_on model `{path}` could not be loaded:\n{e}"))?
+        .model;
+    let what = ["DoFs", "muscles", "actuators", "passive joints"];
+    let (ours, theirs) = (parameter_targets(model), parameter_targets(&other));
+    match (0..4).find(|&i| ours[i] != theirs[i]) {
+        Some(i) => Err(format!(
+            "also_scored_on model `{path}` has other {} than `{}` ({:?} against {:?}); the \
+             scenario's parameters would mean other things on it",
+            what[i], model.name, theirs[i], ours[i]
+        )),
+        None => Ok(Arc::new(other)),
+    }
+}
+
+/// What a scenario's parameters are bound to, by name and in order: the DoFs, the muscles, and
+/// the DoFs of the actuators and of the passive joints.
+fn parameter_targets(m: &Model) -> [Vec<&str>; 4] {
+    let dof = |i: usize| m.dofs[i].name.as_str();
+    [
+        m.dofs.iter().map(|d| d.name.as_str()).collect(),
+        m.muscles.iter().map(|d| d.name.as_str()).collect(),
+        m.actuators.iter().map(|a| dof(a.dof)).collect(),
+        m.passive_joints.iter().map(|p| dof(p.dof)).collect(),
+    ]
 }
 
 fn check_settings(spec: &ScenarioSpec) -> Result<(), Problem> {

@@ -1128,3 +1128,47 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
     };
     assert!(negative.apply(&file).unwrap_err().contains("negative"));
 }
+
+#[test]
+fn also_scored_on_models_average_into_the_score() {
+    let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
+    let r37 = "../models/continuation/c5h_r37_dt125.ron";
+    let own = quick(step, &[]);
+    let x = own.params.means();
+    let alone = |s: Scenario| Evaluator::new(s).evaluate(&x);
+    let on_own = alone(own.clone());
+    let on_r37 = alone(quick(step, &[&format!("model={r37}")]));
+    assert_ne!(on_own.total, on_r37.total, "the two models differ");
+
+    let both = Evaluator::new(quick(step, &[&format!("also_scored_on=[{r37:?}]")]));
+    let score = both.evaluate(&x);
+    assert_eq!(score.total, (on_own.total + on_r37.total) / 2.0);
+    assert_eq!(score.also_scored, vec![on_r37.total]);
+    assert_eq!(
+        score.terms, on_own.terms,
+        "the terms are the scenario model's"
+    );
+    // A cutoff below the mean stops early with a bound above the cutoff and not above the mean.
+    let cutoff = score.total * 0.9;
+    let cut = both.evaluate_with_cutoff(&x, cutoff);
+    assert!(cut.total > cutoff && cut.total <= score.total, "{cut:?}");
+    assert!(cut.reason.is_some_and(|r| r.contains("cut")));
+
+    // The same model twice scores as once, bit for bit.
+    let twice = quick(
+        step,
+        &["also_scored_on=[\"../models/continuation/c5h_r44_dt125.ron\"]"],
+    );
+    assert_eq!(alone(twice).total, on_own.total);
+
+    // A model whose muscles differ is refused: the parameters would mean other things on it.
+    let e = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &["also_scored_on=[\"models/prosthesis.ron\"]".into()],
+    )
+    .unwrap_err();
+    assert!(
+        e.message.contains("also_scored_on model") && e.message.contains("other muscles"),
+        "{e}"
+    );
+}
