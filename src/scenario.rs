@@ -450,13 +450,18 @@ fn lookup<'a>(
     Ok(node)
 }
 
-/// Makes the model and init-file paths absolute (relative ones are relative to `file`'s folder),
-/// so that the resolved scenario a run records works from its own folder.
+/// Makes the model, `also_scored_on` and init-file paths absolute (relative ones are relative to
+/// `file`'s folder; a file that does not exist yet keeps its name, which errors then show), so
+/// that the resolved scenario a run records works from its own folder.
 fn make_paths_absolute(spec: &mut ScenarioSpec, file: &Path) {
     let dir = file.parent().unwrap_or(Path::new("."));
     let absolute = |rel: &str| -> String {
         let p = dir.join(rel);
-        std::fs::canonicalize(&p).unwrap_or(p).display().to_string()
+        std::fs::canonicalize(&p)
+            .or_else(|_| std::path::absolute(&p))
+            .unwrap_or(p)
+            .display()
+            .to_string()
     };
     spec.model = absolute(&spec.model);
     for m in &mut spec.also_scored_on {

@@ -403,6 +403,27 @@ fn bad_scenario_patches_are_located_errors() {
     std::fs::write(d.join("b.ron"), r#"ScenarioPatch(base: "a.ron")"#).unwrap();
     let cycle = load_scenario(&d.join("a.ron"), &[]).unwrap_err();
     assert!(cycle.message.contains("cycle"), "{cycle}");
+    // A missing init file is named once, even from a scenario given by a relative path (tests
+    // run in the package folder).
+    let rel = Path::new("target").join(format!("sts-opt-no-init-{}", std::process::id()));
+    std::fs::create_dir_all(&rel).unwrap();
+    let base = common::path("scenarios/baseline.ron").display().to_string();
+    std::fs::write(
+        rel.join("p.ron"),
+        format!(
+            r#"ScenarioPatch(base: {base:?}, set: {{ "optimizer.init_file": "missing.par" }})"#
+        ),
+    )
+    .unwrap();
+    let no_init = load_scenario(&rel.join("p.ron"), &[]).unwrap_err();
+    let name = rel.file_name().unwrap().to_str().unwrap();
+    assert_eq!(
+        no_init.message.matches(name).count(),
+        1,
+        "the missing init file's path, once: {no_init}"
+    );
+    assert!(no_init.message.contains("missing.par"), "{no_init}");
+    std::fs::remove_dir_all(&rel).unwrap();
     let missing = load_patch("patch-missing", r#"ScenarioPatch(base: "nowhere.ron")"#).unwrap_err();
     assert!(
         missing.message.contains("cannot read base scenario")
