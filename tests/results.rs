@@ -279,3 +279,31 @@ fn continuation_step_27_reproduces_and_stands_to_the_end() {
         },
     );
 }
+
+/// Step 28 (rect_fem_l's knee moment arm at 46 %, 0.0148 m): upright on a straight prosthetic
+/// knee with both feet loaded from 2.1 to 4.4 s; then it falls backward, given up at 4.882 s
+/// (README).
+#[test]
+fn continuation_step_28_reproduces_and_stands_with_three_eighths_of_the_rect_fem_offset() {
+    assert_stands(
+        &replay_step(
+            "28_rect_fem_37_standing_half_std",
+            "4.882 s simulated; given up at t = 4.882 s",
+        ),
+        Hold {
+            from: 2.1,
+            to: 4.4,
+            limit: 0.92,
+        },
+        Hold {
+            from: 2.1,
+            to: 4.4,
+            limit: 5.0,
+        },
+        Hold {
+            from: 2.1,
+            to: 4.4,
+            limit: 60.0,
+        },
+    );
+}
