@@ -85,9 +85,10 @@ impl Evaluator {
     }
 
     /// The score on the scenario's model (recorded, if asked; its terms, time and friction
-    /// reversals are the ones reported), averaged with the scores on the `also_scored_on` models. Scores are never negative, so once the sum so far exceeds the
-    /// cutoff times the number of models the mean does too, and the rest are not simulated; each
-    /// model's own cutoff is what is left of that sum.
+    /// reversals are the ones reported), averaged with the scores on the `also_scored_on`
+    /// models. Scores are never negative, so once the sum so far exceeds the cutoff times the
+    /// number of models the mean does too, and the rest are not simulated; each model's own
+    /// cutoff is what is left of that sum.
     fn run(&self, x: &[f64], recording: Option<(&mut Table, u64)>, cutoff: Option<f64>) -> Score {
         if self.also.is_empty() {
             return self.run_on(&self.template, x, recording, cutoff);
