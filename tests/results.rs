@@ -307,3 +307,17 @@ fn continuation_step_28_reproduces_and_stands_with_three_eighths_of_the_rect_fem
         },
     );
 }
+
+/// Step 29 (scored as the mean over rect_fem_l's offset at 25 % and at 31.25 %, stopped): its
+/// committed best reproduces the mean bit for bit; on its own model (25 %) it falls, given up at
+/// 2.921 s (its standing is on the 31.25 % model, README).
+#[test]
+fn continuation_step_29_reproduces_its_mean_over_two_models() {
+    let series = replay_step(
+        "29_rect_fem_25_also_31",
+        "2.921 s simulated; given up at t = 2.921 s",
+    );
+    let (time, pelvis) = (series("time"), series("pelvis_ty"));
+    assert!(*time.last().unwrap() < 3.0);
+    assert!(window(&time, &pelvis, 2.2, 2.5).iter().all(|p| *p >= 0.92));
+}
