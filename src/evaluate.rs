@@ -88,18 +88,16 @@ impl Evaluator {
     /// reversals are the ones reported), averaged with the scores on the `also_scored_on`
     /// models. Scores are never negative, so once the sum so far exceeds the cutoff times the
     /// number of models the mean does too, and the rest are not simulated; each model's own
-    /// cutoff is what is left of that sum.
+    /// cutoff is what is left of that sum. With no other models this is the scenario model's
+    /// score exactly (× 1 and ÷ 1 are exact).
     fn run(&self, x: &[f64], recording: Option<(&mut Table, u64)>, cutoff: Option<f64>) -> Score {
-        if self.also.is_empty() {
-            return self.run_on(&self.template, x, recording, cutoff);
-        }
         let models = (1 + self.also.len()) as f64;
         let budget = cutoff.map(|c| c * models);
         let mut score = self.run_on(&self.template, x, recording, budget);
         let mut sum = score.total;
         for (settled, name) in self.also.iter().zip(&self.scenario.spec.also_scored_on) {
-            if let (Some(b), Some(c)) = (budget, cutoff)
-                && sum > b
+            if let Some(c) = cutoff
+                && sum > c * models
             {
                 score.reason.get_or_insert_with(|| {
                     format!(
