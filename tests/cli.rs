@@ -271,37 +271,29 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
         "csv",
     ]);
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("name,value,mean,std\ntransition,"));
-    let eval_dir = root.join("eval");
-    let out = sts_opt(&[
-        "eval",
-        dir("straight").to_str().unwrap(),
-        "--out",
-        eval_dir.to_str().unwrap(),
-    ]);
-    assert_succeeded(&out);
-    let score: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(eval_dir.join("score.json")).unwrap())
-            .unwrap();
+    // `eval` of the finished run into root/<out> with `extra` arguments: its score.json.
+    let eval = |out: &str, extra: &[&str]| -> serde_json::Value {
+        let (run_dir, out_dir) = (dir("straight"), root.join(out));
+        let mut args = vec![
+            "eval",
+            run_dir.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        assert_succeeded(&sts_opt(&args));
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("score.json")).unwrap()).unwrap()
+    };
+    let score = eval("eval", &[]);
     let cp: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir("straight").join("checkpoint.json")).unwrap(),
     )
     .unwrap();
     assert_eq!(score["total"], cp["best"]["score"]["total"]);
-    assert!(eval_dir.join("trajectory.sto").exists());
+    assert!(root.join("eval/trajectory.sto").exists());
 
     // eval takes overrides as run does: the same parameters over a shorter horizon.
-    let short_dir = root.join("eval-short");
-    let out = sts_opt(&[
-        "eval",
-        dir("straight").to_str().unwrap(),
-        "--out",
-        short_dir.to_str().unwrap(),
-        "objective.duration=0.125",
-    ]);
-    assert_succeeded(&out);
-    let short: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(short_dir.join("score.json")).unwrap())
-            .unwrap();
+    let short = eval("eval-short", &["objective.duration=0.125"]);
     let time = |v: &serde_json::Value| v["simulated_time"].as_f64().unwrap();
     assert!((time(&score) - 0.25).abs() < 1e-9, "{score}");
     assert!((time(&short) - 0.125).abs() < 1e-9, "{short}");
