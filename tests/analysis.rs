@@ -101,7 +101,7 @@ fn net_joint_moment_is_force_times_moment_arm_plus_torques() {
 fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
     let m = common::model("scenarios/models/baseline.ron");
     let t = read_table(&common::path("tests/data/rise.csv")).unwrap();
-    let dir = std::env::temp_dir().join(format!("sts-opt-report-{}", std::process::id()));
+    let dir = common::Scratch::new("report");
     let history: Vec<sts_opt::optim::run::HistoryRow> = (1..=3)
         .map(|g| sts_opt::optim::run::HistoryRow {
             round: 0,

@@ -72,7 +72,7 @@ fn inspect_at_a_given_pose_changes_lengths() {
 
 #[test]
 fn simulate_writes_sto_and_csv_with_dof_columns() {
-    let dir = std::env::temp_dir().join(format!("sts-opt-cli-sim-{}", std::process::id()));
+    let dir = common::Scratch::new("cli-sim");
     let out = sts_opt(&[
         "simulate",
         "scenarios/models/baseline.ron",
@@ -98,8 +98,7 @@ fn simulate_writes_sto_and_csv_with_dof_columns() {
 
 #[test]
 fn simulate_with_an_excitation_table() {
-    let dir = std::env::temp_dir().join(format!("sts-opt-cli-exc-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("cli-exc");
     let file = dir.join("u.csv");
     std::fs::write(
         &file,
@@ -145,8 +144,7 @@ fn bench_json_reports_speed() {
 
 #[test]
 fn bad_model_files_give_located_messages_not_panics() {
-    let dir = std::env::temp_dir().join(format!("sts-opt-cli-bad-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("cli-bad");
     let bad = dir.join("bad.ron");
     std::fs::write(&bad, "Model(name: \"x\", bodies: [(name: \"a\", mass: 1)]").unwrap();
     let out = sts_opt(&["inspect", bad.to_str().unwrap()]);
@@ -216,8 +214,7 @@ fn wait_generations(
 
 #[test]
 fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
-    let root = std::env::temp_dir().join(format!("sts-opt-cli-kill-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let root = common::Scratch::new("cli-kill");
     let mut straight = start_run(&root, "straight");
     assert!(straight.wait().unwrap().success());
     let dir = |n: &str| root.join("baseline").join(n);
@@ -302,7 +299,7 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
 
 #[test]
 fn sweep_runs_each_point_and_rejects_bad_ranges() {
-    let root = std::env::temp_dir().join(format!("sts-opt-cli-sweep-{}", std::process::id()));
+    let root = common::Scratch::new("cli-sweep");
     let out = sts_opt(&[
         "sweep",
         "scenarios/prosthesis.ron",
@@ -397,8 +394,7 @@ fn resolve_prints_a_patch_as_the_scenario_it_stands_for() {
 fn init_reproduces_the_committed_start_of_a_continuation_step() {
     // Step 17 searched standing alone from step 16's best: phase 3 with 5 times its stds and the
     // standing transition at 0.1 s, everything else locked.
-    let dir = std::env::temp_dir().join(format!("sts-opt-cli-init-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("cli-init");
     let out_file = dir.join("start.par");
     let out = sts_opt(&[
         "init",
@@ -433,5 +429,4 @@ fn init_reproduces_the_committed_start_of_a_continuation_step() {
     ]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--lock phase4.*: no parameter matches"));
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,25 +1,39 @@
 //! Every model-file error class gives its message with file, line and column; nothing panics.
 
-use std::path::PathBuf;
+mod common;
+
+use std::path::{Path, PathBuf};
 use sts_opt::model::load::{Severity, load_model};
 
 fn base_text() -> String {
     std::fs::read_to_string(BASELINE).unwrap()
 }
 
-fn write(name: &str, text: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("sts-opt-model-errors-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p
+/// A model file written into its own scratch folder, which goes when this is dropped.
+struct Written {
+    path: PathBuf,
+    _dir: common::Scratch,
+}
+
+impl std::ops::Deref for Written {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.path
+    }
+}
+
+fn write(name: &str, text: &str) -> Written {
+    let dir = common::Scratch::new(&format!("model-errors-{name}"));
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    Written { path, _dir: dir }
 }
 
 /// The baseline model file's absolute path.
 const BASELINE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/models/baseline.ron");
 
 /// Writes a `ModelPatch` on the baseline named `name` whose changes `body` start on line 2.
-fn patch_on_baseline(name: &str, body: &str) -> PathBuf {
+fn patch_on_baseline(name: &str, body: &str) -> Written {
     write(
         name,
         &format!("ModelPatch(base: \"{BASELINE}\", name: \"x\",\n  {body})\n"),

@@ -98,8 +98,7 @@ fn poses(m: &Model) -> Vec<Vec<f64>> {
 
 fn crosscheck(model_file: &str) -> String {
     let m = common::model(model_file);
-    let dir = std::env::temp_dir().join(format!("sts-opt-osim-{}-{}", std::process::id(), m.name));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new(&format!("osim-{}", m.name));
     let osim = dir.join("model.osim");
     std::fs::write(&osim, sts_opt::osim::model_to_osim(&m)).unwrap();
     let poses: Vec<serde_json::Value> = poses(&m)
@@ -225,8 +224,7 @@ fn opensim_inverse_dynamics_agrees_with_our_net_joint_moments() {
             })
             .collect(),
     };
-    let dir = std::env::temp_dir().join(format!("sts-opt-osim-id-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("osim-id");
     let osim = dir.join("model.osim");
     std::fs::write(&osim, sts_opt::osim::model_to_osim(&m)).unwrap();
     std::fs::write(

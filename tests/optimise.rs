@@ -16,11 +16,8 @@ use sts_opt::reflex::{ControllerLayout, MuscleReflexLayout, VestibularLayout};
 use sts_opt::scenario::{Scenario, fnv1a, load_scenario};
 use sts_opt::sim::{Controller, SimState};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sts-opt-optimise-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> common::Scratch {
+    common::Scratch::new(&format!("optimise-{name}"))
 }
 
 /// A fast variant of a scenario: short rises, small populations.
@@ -248,6 +245,15 @@ fn the_covariance_setting_reaches_the_optimiser_and_its_default_keeps_old_hashes
 /// scenarios/baseline.ron) as p.ron into a fresh temporary folder, with the baseline's best.par
 /// beside it as start.par, and loads it.
 fn load_patch(name: &str, patch: &str) -> Result<Scenario, sts_opt::scenario::ScenarioError> {
+    load_patch_with(name, patch, &[])
+}
+
+/// [`load_patch`] with `key=value` overrides.
+fn load_patch_with(
+    name: &str,
+    patch: &str,
+    overrides: &[String],
+) -> Result<Scenario, sts_opt::scenario::ScenarioError> {
     let d = tmp(name);
     let base = common::path("scenarios/baseline.ron").display().to_string();
     std::fs::write(d.join("p.ron"), patch.replace("BASE", &base)).unwrap();
@@ -256,7 +262,7 @@ fn load_patch(name: &str, patch: &str) -> Result<Scenario, sts_opt::scenario::Sc
         d.join("start.par"),
     )
     .unwrap();
-    load_scenario(&d.join("p.ron"), &[])
+    load_scenario(&d.join("p.ron"), overrides)
 }
 
 #[test]
@@ -572,7 +578,7 @@ fn the_phase_switches_at_the_transition_times() {
 fn a_standing_phase_starts_as_a_copy_of_phase_2() {
     let short = ["objective.duration=1.2".to_string()];
     let two = load_scenario(&common::path("scenarios/baseline.ron"), &short).unwrap();
-    let three = load_patch(
+    let three = load_patch_with(
         "standing",
         r#"ScenarioPatch(
     base: "BASE",
@@ -582,9 +588,9 @@ fn a_standing_phase_starts_as_a_copy_of_phase_2() {
         "optimizer.init_use_values": true,
     },
 )"#,
+        &short,
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let three = load_scenario(&three.path, &short).unwrap();
     let count = |s: &Scenario, prefix: &str| {
         s.params
             .params

@@ -32,7 +32,7 @@ fn eval_reproduces(name: &str) {
     let printed = eval(
         &dir.join("best.par"),
         None,
-        &std::env::temp_dir().join(format!("sts-opt-results-{name}-{}", std::process::id())),
+        &common::Scratch::new(&format!("results-{name}")),
     );
     let committed: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("score.json")).unwrap()).unwrap();
@@ -59,10 +59,7 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score() {
 /// why it stopped, as `eval` prints it), and returns the trajectory's columns by name.
 fn replay_step(step: &str, ending: &str) -> impl Fn(&str) -> Vec<f64> {
     let dir = common::path(&format!("results/prosthesis/continuation/{step}"));
-    let out_dir = std::env::temp_dir().join(format!(
-        "sts-opt-continuation-{step}-{}",
-        std::process::id()
-    ));
+    let out_dir = common::Scratch::new(&format!("continuation-{step}"));
     let printed = eval(
         &dir.join("best.par"),
         Some(&common::path(&format!("scenarios/continuation/{step}.ron"))),

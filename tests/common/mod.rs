@@ -1,7 +1,7 @@
 //! Shared test helpers.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use sts_opt::model::Model;
 use sts_opt::model::load::load_model;
@@ -10,6 +10,36 @@ use sts_opt::sim::{Controller, SimState};
 /// Path relative to the crate root.
 pub fn path(rel: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+/// A fresh folder under the system's temporary folder, named `sts-opt-<label>-<process id>`,
+/// removed when dropped. A panicking test keeps its folder so that the files behind the failure
+/// can be read.
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    /// Creates the folder, emptying what an earlier run of the same process id left there.
+    pub fn new(label: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("sts-opt-{label}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// Loads a model file that must be valid.
