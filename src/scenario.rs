@@ -327,6 +327,28 @@ fn error_at(path: &Path, text: &str, needle: &str, message: String) -> ScenarioE
     }
 }
 
+/// Where a file path setting is written in `text`, given the absolute path it was resolved to:
+/// the longest run of its trailing components that the text holds as a whole quoted path's end
+/// (`"models/x.ron"`, `"../models/x.ron"`), so that an error about the file points at the line
+/// that names it. Empty (the start of the file) when the text does not name it, as when the
+/// setting comes from a patch's base.
+fn written_path<'t>(text: &'t str, absolute: &str) -> &'t str {
+    let components: Vec<&str> = absolute.split(['/', '\\']).collect();
+    let mut found = "";
+    for first in (0..components.len()).rev() {
+        let suffix = components[first..].join("/");
+        let quoted = format!("{suffix}\"");
+        let hit = text
+            .match_indices(&quoted)
+            .find(|(at, _)| matches!(text[..*at].chars().next_back(), Some('"' | '/')));
+        match hit {
+            Some((at, _)) => found = &text[at..at + suffix.len()],
+            None => break,
+        }
+    }
+    found
+}
+
 /// A scenario as RON text that reads back identically (struct names, implicit `Some`).
 fn resolved_ron(spec: &ScenarioSpec) -> String {
     let config = ron::ser::PrettyConfig::default()
@@ -576,7 +598,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
     let model_path = PathBuf::from(&spec.model);
     let loaded = load_model(&model_path).map_err(|e| {
         fail(
-            &spec.model,
+            written_path(&text, &spec.model),
             format!("model `{}` could not be loaded:\n{e}", spec.model),
         )
     })?;
@@ -584,7 +606,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
     let also_models = spec
         .also_scored_on
         .iter()
-        .map(|path| load_also_scored(path, &model).map_err(|m| fail(path, m)))
+        .map(|path| load_also_scored(path, &model).map_err(|m| fail(written_path(&text, path), m)))
         .collect::<Result<Vec<_>, _>>()?;
     let (params, layout, prosthesis) =
         build_parameters(&spec, &model).map_err(|(needle, msg)| fail(&needle, msg))?;
@@ -594,10 +616,14 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
     let mut init_report = crate::params::InitReport::default();
     if let Some(init) = &spec.optimizer.init_file {
         let p = dir.join(init);
-        let text = std::fs::read_to_string(&p)
-            .map_err(|e| fail(init, format!("init_file `{}`: {e}", p.display())))?;
-        let par = crate::params::ParFile::parse(&text, &p.display().to_string())
-            .map_err(|e| fail(init, e.to_string()))?;
+        let par_text = std::fs::read_to_string(&p).map_err(|e| {
+            fail(
+                written_path(&text, init),
+                format!("init_file `{}`: {e}", p.display()),
+            )
+        })?;
+        let par = crate::params::ParFile::parse(&par_text, &p.display().to_string())
+            .map_err(|e| fail(written_path(&text, init), e.to_string()))?;
         init_report = params.apply_init(&par, spec.optimizer.init_use_values);
     }
     let resolved = resolved_ron(&spec);

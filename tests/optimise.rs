@@ -438,6 +438,26 @@ fn bad_scenario_patches_are_located_errors() {
     );
 }
 
+#[test]
+fn a_file_that_cannot_be_loaded_is_located_where_the_scenario_names_it() {
+    let located = |name: &str, setting: &str| {
+        let patch = format!("ScenarioPatch(\n    base: \"BASE\",\n    set: {{ {setting} }},\n)");
+        let e = load_patch(name, &patch).unwrap_err();
+        (e.line, e.column, e.message)
+    };
+    let (line, column, message) = located("missing-model", r#""model": "models/nowhere.ron""#);
+    assert_eq!((line, column), (3, 22), "{message}");
+    assert!(message.contains("model `") && message.contains("cannot read model file"));
+    let (line, column, message) =
+        located("missing-also", r#""also_scored_on": ["../x/nowhere.ron"]"#);
+    assert_eq!((line, column), (3, 32), "{message}");
+    assert!(message.contains("also_scored_on model"), "{message}");
+    let (line, column, message) =
+        located("missing-init", r#""optimizer.init_file": "nowhere.par""#);
+    assert_eq!((line, column), (3, 36), "{message}");
+    assert!(message.contains("init_file"), "{message}");
+}
+
 /// Controller output for a synthetic state history in which `set` changes the state at `t_step`.
 fn response(
     layout: &ControllerLayout,
