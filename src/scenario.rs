@@ -246,10 +246,10 @@ pub struct ScenarioPatch {
     /// Items removed from lists, by the path of the list: each pattern removes every item whose
     /// fields include all of the pattern's, and must remove at least one.
     #[serde(default)]
-    pub remove: std::collections::BTreeMap<String, Vec<ron::Value>>,
+    pub remove: std::collections::BTreeMap<String, Vec<Box<ron::value::RawValue>>>,
     /// Items appended to lists, by the path of the list.
     #[serde(default)]
-    pub append: std::collections::BTreeMap<String, Vec<ron::Value>>,
+    pub append: std::collections::BTreeMap<String, Vec<Box<ron::value::RawValue>>>,
 }
 
 /// How many base files a patch may stack on (more is taken for a cycle).
@@ -364,17 +364,78 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// An override's or a patch setting's value: RON, except that a bare capitalised name other than
-/// `None` (`Diagonal`) is an enum variant and stays its name, which RON's untyped value would
-/// drop.
+/// An override's or a patch's value: RON in which a bare capitalised name in value position is
+/// an enum variant (`Diagonal`, `axis: X`, at any depth), read as its name, which RON's untyped
+/// value would otherwise drop.
 fn override_value(raw: &str) -> Result<ron::Value, ron::error::SpannedError> {
-    let is_variant = raw != "None"
-        && raw.chars().next().is_some_and(|c| c.is_ascii_uppercase())
-        && raw.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
-    if is_variant {
-        return Ok(ron::Value::String(raw.to_string()));
+    ron_options().from_str(&quote_bare_variants(raw))
+}
+
+/// A `remove` pattern or an `append` item of a patch as a JSON tree, read as a setting's value.
+fn patch_value(raw: &ron::value::RawValue) -> Result<serde_json::Value, String> {
+    let value = override_value(raw.get_ron().trim()).map_err(|e| e.to_string())?;
+    serde_json::to_value(value).map_err(|e| e.to_string())
+}
+
+/// `text` with every bare capitalised name that stands as a value quoted (`X` -> `"X"`): not
+/// `None` or `NaN`, not a name before `(` (`Some(1)`, a struct name) or a field name before
+/// `:`, and nothing inside strings or comments.
+fn quote_bare_variants(text: &str) -> String {
+    let chars: Vec<char> = text.chars().collect();
+    let mut out = String::with_capacity(text.len() + 8);
+    let mut i = 0;
+    while i < chars.len() {
+        let c = chars[i];
+        let start = i;
+        if c == '"' {
+            i += 1;
+            while i < chars.len() && chars[i] != '"' {
+                i += if chars[i] == '\\' { 2 } else { 1 };
+            }
+            i = (i + 1).min(chars.len());
+        } else if c == 'r' && matches!(chars.get(i + 1), Some('"' | '#')) {
+            let hashes = chars[i + 1..].iter().take_while(|&&h| h == '#').count();
+            let close: String = std::iter::once('"')
+                .chain("#".repeat(hashes).chars())
+                .collect();
+            let body = i + 2 + hashes;
+            let rest: String = chars[body.min(chars.len())..].iter().collect();
+            i = body
+                + rest.find(&close).map_or(rest.chars().count(), |at| {
+                    rest[..at].chars().count() + close.chars().count()
+                });
+        } else if c == '/' && chars.get(i + 1) == Some(&'/') {
+            while i < chars.len() && chars[i] != '\n' {
+                i += 1;
+            }
+        } else if c == '/' && chars.get(i + 1) == Some(&'*') {
+            i += 2;
+            while i < chars.len() && !(chars[i] == '*' && chars.get(i + 1) == Some(&'/')) {
+                i += 1;
+            }
+            i = (i + 2).min(chars.len());
+        } else if c.is_alphanumeric() || c == '_' {
+            while i < chars.len() && (chars[i].is_alphanumeric() || chars[i] == '_') {
+                i += 1;
+            }
+            let word: String = chars[start..i].iter().collect();
+            let next = chars[i..].iter().find(|n| !n.is_whitespace());
+            let is_variant = c.is_uppercase()
+                && word != "None"
+                && word != "NaN"
+                && !matches!(next, Some('(' | ':'));
+            if is_variant {
+                out.push('"');
+                out.push_str(&word);
+                out.push('"');
+                continue;
+            }
+        } else {
+            i += 1;
+        }
+        out.extend(&chars[start..i.min(chars.len())]);
     }
-    ron_options().from_str(raw)
+    out
 }
 
 /// Sets `value` at `path` in the scenario's JSON tree (settings by name, list items by index or
@@ -541,7 +602,8 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
         let at = format!("\"{key}\"");
         let list = list_at(&mut tree, key, "remove").map_err(|m| fail(&at, m))?;
         for pattern in patterns {
-            let pattern = serde_json::to_value(pattern).map_err(|e| fail(&at, e.to_string()))?;
+            let pattern =
+                patch_value(pattern).map_err(|m| fail(&at, format!("remove `{key}`: {m}")))?;
             let before = list.len();
             list.retain(|item| !has_fields(item, &pattern));
             if list.len() == before {
@@ -556,7 +618,7 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
         let at = format!("\"{key}\"");
         let list = list_at(&mut tree, key, "append").map_err(|m| fail(&at, m))?;
         for item in items {
-            list.push(serde_json::to_value(item).map_err(|e| fail(&at, e.to_string()))?);
+            list.push(patch_value(item).map_err(|m| fail(&at, format!("append `{key}`: {m}")))?);
         }
     }
     let mut spec: ScenarioSpec = serde_json::from_value(tree).map_err(|e| {

@@ -241,6 +241,46 @@ fn the_covariance_setting_reaches_the_optimiser_and_its_default_keeps_old_hashes
     }
 }
 
+#[test]
+fn a_patch_reads_variant_names_at_any_depth() {
+    let s = load_patch(
+        "patch-nested-variants",
+        r##"ScenarioPatch(
+    base: "BASE",
+    set: {
+        // A capitalised name in a comment (X) or a string stays as written.
+        "name": r#"a "Y" b"#,
+        "controller.trunk.2": (actuator: "lumbar_rotation", body: "lumbar", axis: X, delay: 0.035,
+            P0: (0, 0.001, -0.5, 0.5), KP: (100, 10, 0, 500), KV: (20, 2, 0, 50)),
+    },
+    remove: { "controller.trunk": [(axis: Z, body: "thorax")] },
+    append: {
+        "controller.trunk": [(actuator: "thorax_extension", body: "thorax", axis: Y, delay: 0.03,
+            P0: (0, 0.001, -0.5, 0.5), KP: (100, 10, 0, 500), KV: (20, 2, 0, 50))],
+    },
+)"##,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let trunk: Vec<_> = s
+        .spec
+        .controller
+        .trunk
+        .iter()
+        .map(|t| (t.body.as_str(), t.axis))
+        .collect();
+    use sts_opt::scenario::Axis;
+    assert_eq!(
+        trunk,
+        [
+            ("lumbar", Axis::Z),
+            ("lumbar", Axis::X),
+            ("lumbar", Axis::X),
+            ("thorax", Axis::Y)
+        ]
+    );
+    assert_eq!(s.spec.name, r#"a "Y" b"#);
+}
+
 /// Writes `patch` (a `ScenarioPatch`; `BASE` stands for the absolute path of
 /// scenarios/baseline.ron) as p.ron into a fresh temporary folder, with the baseline's best.par
 /// beside it as start.par, and loads it.
