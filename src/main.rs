@@ -14,7 +14,7 @@ use sts_opt::optim::run::{
     Outcome, Reporter, create_run_dir, default_run_name, drive, initial_checkpoint, read_checkpoint,
 };
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
-use sts_opt::params::{InitEdit, ParFile, parse_pattern_number};
+use sts_opt::params::{InitEdit, ParFile, parse_pattern_number, parse_pattern_path};
 use sts_opt::scenario::load_scenario;
 use sts_opt::sim::{Controller, Simulation};
 
@@ -131,8 +131,8 @@ enum Command {
     },
     /// Write the init file of the next optimisation from a result's .par file: every mean set to
     /// the entry's value, stds kept or edited by name pattern (`*` = any characters), then
-    /// printed as "N parameters, M free". Edits apply in this order: --stds-from, --scale, --std,
-    /// --lock, --only, --value. Point a scenario's `optimizer.init_file` at the output.
+    /// printed as "N parameters, M free". Edits apply in this order: --stds-from, --stds-of,
+    /// --scale, --std, --lock, --only, --value. Point a scenario's `optimizer.init_file` at the output.
     /// Example, standing searched alone with 5 times the stds:
     /// `sts-opt init best.par --out start.par --only 'phase3.*' --scale 'phase3.*=5'`
     Init {
@@ -144,6 +144,10 @@ enum Command {
         /// Where an entry's std is 0 (locked), take the std of the same name from this .par file.
         #[arg(long)]
         stds_from: Option<PathBuf>,
+        /// PATTERN=FILE: give matching parameters the stds of the same names in this .par file
+        /// (an earlier step's start), so that stds do not shrink from step to step (repeatable).
+        #[arg(long, value_parser = parse_pattern_path)]
+        stds_of: Vec<(String, PathBuf)>,
         /// PATTERN=FACTOR: multiply the stds of matching parameters (repeatable).
         #[arg(long, value_parser = parse_pattern_number)]
         scale: Vec<(String, f64)>,
@@ -867,6 +871,7 @@ fn run(cli: Cli) -> Result<()> {
             input,
             out,
             stds_from,
+            stds_of,
             scale,
             std,
             lock,
@@ -878,6 +883,10 @@ fn run(cli: Cli) -> Result<()> {
                     .as_deref()
                     .map(|p| read_par(p).map(|(par, _)| par))
                     .transpose()?,
+                stds_of: stds_of
+                    .iter()
+                    .map(|(pattern, p)| read_par(p).map(|(par, _)| (pattern.clone(), par)))
+                    .collect::<Result<_, _>>()?,
                 scale,
                 std,
                 lock,

@@ -357,7 +357,7 @@ impl ParFile {
 /// How to turn a result's `.par` file into the init file of the next optimisation (`sts-opt
 /// init`): every mean starts at the entry's value, and the stds are edited by name pattern. The
 /// edits apply in this order whatever the order on the command line: fill zero stds from another
-/// file, scale, set, lock, keep only. Patterns are names with `*` for any run of characters
+/// file, take stds by pattern from other files, scale, set, lock, keep only, set values. Patterns are names with `*` for any run of characters
 /// (`phase3.*`); a pattern that names no parameter is an error, so a typo cannot silently lock
 /// or free nothing.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -365,6 +365,10 @@ pub struct InitEdit {
     /// Where an entry's std is 0, take the std of the same name in this file (if it has one):
     /// unlocks what the result had locked, at the step size of an earlier search.
     pub stds_from: Option<ParFile>,
+    /// Give matching entries the stds of the same names in the file (an earlier step's start),
+    /// whatever their own: a chain of steps that each scaled the stds of the best before it
+    /// would compound CMA-ES's own shrinking. Entries the file lacks keep theirs.
+    pub stds_of: Vec<(String, ParFile)>,
     /// Multiply the std of matching entries by the factor.
     pub scale: Vec<(String, f64)>,
     /// Set the std of matching entries.
@@ -421,6 +425,20 @@ impl InitEdit {
                 }
             }
         }
+        for (p, other) in &self.stds_of {
+            let mut taken = 0;
+            for i in matching(&out, "stds-of", p)? {
+                if let Some(e) = other.entries.iter().find(|e| e.name == out.entries[i].name) {
+                    out.entries[i].std = e.std;
+                    taken += 1;
+                }
+            }
+            if taken == 0 {
+                return Err(format!(
+                    "--stds-of {p}=...: the file has none of the parameters it matches"
+                ));
+            }
+        }
         for (p, factor) in &self.scale {
             for i in matching(&out, "scale", p)? {
                 out.entries[i].std *= factor;
@@ -456,6 +474,16 @@ impl InitEdit {
             }
         }
         Ok(out)
+    }
+}
+
+/// Splits a command-line `PATTERN=FILE` (`--stds-of 'phase3.*=start.par'`).
+pub fn parse_pattern_path(arg: &str) -> Result<(String, std::path::PathBuf), String> {
+    match arg.split_once('=') {
+        Some((pattern, path)) if !pattern.is_empty() && !path.is_empty() => {
+            Ok((pattern.to_string(), path.into()))
+        }
+        _ => Err(format!("`{arg}`: expected PATTERN=FILE")),
     }
 }
 

@@ -429,4 +429,43 @@ fn init_reproduces_the_committed_start_of_a_continuation_step() {
     ]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--lock phase4.*: no parameter matches"));
+    // Step 32 took its stds from earlier starts (phase 3 from step 27's, phase 2 and the rise
+    // transition from step 19's best) in three passes; --stds-of does it in one.
+    let step = |s: &str| format!("results/prosthesis/continuation/{s}");
+    let stds_of = |pattern: &str, file: String| format!("{pattern}={file}");
+    let out = sts_opt(&[
+        "init",
+        &step("31_rect_fem_25_restart/best.par"),
+        "--out",
+        &out_file.display().to_string(),
+        "--stds-of",
+        &stds_of(
+            "phase3.*",
+            step("27_rect_fem_44_standing_diagonal/stage_start.par"),
+        ),
+        "--stds-of",
+        &stds_of("phase2.*", step("19_rect_fem_knee_arm_75/best.par")),
+        "--stds-of",
+        &stds_of("transition", step("19_rect_fem_knee_arm_75/best.par")),
+        "--only",
+        "phase2.*",
+        "--only",
+        "phase3.*",
+        "--only",
+        "transition",
+        "--only",
+        "standing_transition",
+        "--only",
+        "prosthesis.*",
+        "--std",
+        "standing_transition=0.1",
+        "--std",
+        "prosthesis.*=0.02",
+    ]);
+    assert_succeeded(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("783 parameters, 500 free"));
+    let committed = read(&common::path(&step(
+        "32_rect_fem_18_rise_open/stage_start.par",
+    )));
+    assert_eq!(read(&out_file), committed);
 }

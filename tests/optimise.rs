@@ -1176,6 +1176,7 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
     };
     let edit = InitEdit {
         stds_from: Some(earlier),
+        stds_of: vec![],
         scale: vec![("phase*.a.*".into(), 2.0)],
         std: vec![("phase3.b.KV".into(), 0.05)],
         lock: vec!["phase2.*".into()],
@@ -1214,6 +1215,37 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
         ..InitEdit::default()
     };
     assert!(negative.apply(&file).unwrap_err().contains("negative"));
+    // --stds-of replaces stds whatever they are (0.1 -> 0.7), before the scale (x2); names the
+    // file lacks keep theirs (phase3.b.KV); a file with none of the matched names is refused.
+    let start = ParFile {
+        entries: vec![
+            entry("phase3.a.KL", 0.0, 0.7),
+            entry("transition", 0.0, 0.3),
+        ],
+    };
+    let reset = InitEdit {
+        stds_of: vec![("phase3.*".into(), start.clone())],
+        scale: vec![("phase3.a.*".into(), 2.0)],
+        ..InitEdit::default()
+    };
+    let stds: Vec<f64> = reset
+        .apply(&file)
+        .unwrap()
+        .entries
+        .iter()
+        .map(|e| e.std)
+        .collect();
+    assert_eq!(stds, vec![0.0, 0.0, 1.4, 0.2]);
+    let none_there = InitEdit {
+        stds_of: vec![("phase2.*".into(), start)],
+        ..InitEdit::default()
+    };
+    assert!(
+        none_there
+            .apply(&file)
+            .unwrap_err()
+            .contains("--stds-of phase2.*=...: the file has none")
+    );
 }
 
 #[test]
