@@ -178,6 +178,10 @@ enum Command {
         /// Frames written per simulated second.
         #[arg(long, default_value_t = 100.0)]
         rate: f64,
+        /// Integration time step (s) instead of the model's, on every model scored: a result
+        /// that holds only at its own step is a numerical artefact (try half the step).
+        #[arg(long)]
+        time_step: Option<f64>,
         /// Overrides of scenario settings, as for `run`: the same parameters under other
         /// conditions (`objective.duration=7`; `model=models/x.ron`, relative to the scenario).
         overrides: Vec<String>,
@@ -1038,9 +1042,13 @@ fn run(cli: Cli) -> Result<()> {
             scenario,
             out,
             rate,
+            time_step,
             overrides,
         } => {
-            let (s, x, _) = scenario_and_values(&input, scenario, &overrides)?;
+            let (mut s, x, _) = scenario_and_values(&input, scenario, &overrides)?;
+            if let Some(dt) = time_step {
+                s = s.with_time_step(dt).map_err(|e| anyhow::anyhow!(e))?;
+            }
             let interval = ((1.0 / rate) / s.model.time_step).round().max(1.0) as u64;
             let name = s.model.name.clone();
             let ev = Evaluator::new(s);

@@ -993,4 +993,20 @@ impl Scenario {
     pub fn resolved_text(&self) -> String {
         resolved_ron(&self.spec)
     }
+
+    /// The same scenario integrated at `time_step` (s) on its model and on every
+    /// `also_scored_on` model: the check that a result is not an artefact of its step (half
+    /// the step is the usual one). Refused unless 0 < `time_step` <= 0.01 s, the bound a model
+    /// file's step has.
+    pub fn with_time_step(mut self, time_step: f64) -> Result<Self, String> {
+        if !(time_step > 0.0 && time_step <= 0.01) {
+            return Err(format!(
+                "time step {time_step} s: expected more than 0 and at most 0.01 s"
+            ));
+        }
+        for model in std::iter::once(&mut self.model).chain(&mut self.also_models) {
+            Arc::make_mut(model).time_step = time_step;
+        }
+        Ok(self)
+    }
 }

@@ -295,6 +295,24 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     assert!((time(&score) - 0.25).abs() < 1e-9, "{score}");
     assert!((time(&short) - 0.125).abs() < 1e-9, "{short}");
     assert_ne!(short["total"], score["total"]);
+
+    // --time-step: the model's own step gives the same bits, half of it another score; a step
+    // out of range is refused.
+    let own = eval("eval-own-step", &["--time-step", "0.00025"]);
+    assert_eq!(own["total"], score["total"]);
+    let half = eval("eval-half-step", &["--time-step", "0.000125"]);
+    assert_ne!(half["total"], score["total"]);
+    assert!((time(&half) - 0.25).abs() < 1e-9, "{half}");
+    let bad = sts_opt(&[
+        "eval",
+        dir("straight").to_str().unwrap(),
+        "--out",
+        root.join("eval-bad").to_str().unwrap(),
+        "--time-step",
+        "0.1",
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("at most 0.01 s"));
 }
 
 #[test]
