@@ -1,11 +1,11 @@
 //! One evaluation: bind a parameter vector to the scenario's controller and prosthesis, simulate
 //! the rise from the settled seated state, and score it (on the scenario's model, and on each of
-//! its `also_scored_on` models, whose scores it averages). Deterministic: the same vector always
+//! its `also_scored_on` models, whose scores it combines: their mean or the worst). Deterministic: the same vector always
 //! gives the bitwise same score.
 
 use crate::objective::{End, Measures, Score};
 use crate::output::{Table, record_row, trajectory_labels};
-use crate::scenario::Scenario;
+use crate::scenario::{Combine, Scenario};
 use crate::sim::Simulation;
 
 /// Evaluates parameter vectors of one scenario; holds the settled template simulations.
@@ -85,30 +85,41 @@ impl Evaluator {
     }
 
     /// The score on the scenario's model (recorded, if asked; its terms, time and friction
-    /// reversals are the ones reported), averaged with the scores on the `also_scored_on`
-    /// models. Scores are never negative, so once the sum so far exceeds the cutoff times the
-    /// number of models the mean does too, and the rest are not simulated; each model's own
-    /// cutoff is what is left of that sum. With no other models this is the scenario model's
-    /// score exactly (× 1 and ÷ 1 are exact).
+    /// reversals are the ones reported), combined with the scores on the `also_scored_on`
+    /// models as `also_scored_as` says. Scores are never negative, so once the mean's sum so far
+    /// exceeds the cutoff times the number of models, or one score the cutoff for the worst,
+    /// the score does too and the rest are not simulated; each model's own cutoff is what is
+    /// left of that sum, or the cutoff itself for the worst. With no other models this is the
+    /// scenario model's score exactly (× 1 and ÷ 1 are exact).
     fn run(&self, x: &[f64], recording: Option<(&mut Table, u64)>, cutoff: Option<f64>) -> Score {
+        let worst = self.scenario.spec.also_scored_as == Combine::Worst;
         let models = (1 + self.also.len()) as f64;
-        let budget = cutoff.map(|c| c * models);
-        let mut score = self.run_on(&self.template, x, recording, budget);
-        let mut sum = score.total;
-        for (settled, name) in self.also.iter().zip(&self.scenario.spec.also_scored_on) {
-            if let Some(c) = cutoff
-                && sum > c * models
-            {
-                score.reason.get_or_insert_with(|| {
-                    format!(
-                        "cut before {name}: mean at least {:.4}, above the cutoff {c:.4}",
-                        sum / models
-                    )
-                });
-                break;
+        let budget = |sum: f64| {
+            if worst {
+                cutoff
+            } else {
+                cutoff.map(|c| c * models - sum)
             }
-            let other = self.run_on(settled, x, None, budget.map(|b| b - sum));
+        };
+        let mut score = self.run_on(&self.template, x, recording, budget(0.0));
+        let (mut sum, mut max) = (score.total, score.total);
+        for (settled, name) in self.also.iter().zip(&self.scenario.spec.also_scored_on) {
+            if let Some(c) = cutoff {
+                let cut = if worst {
+                    (max > c).then(|| format!("worst at least {max:.4}"))
+                } else {
+                    (sum > c * models).then(|| format!("mean at least {:.4}", sum / models))
+                };
+                if let Some(what) = cut {
+                    score.reason.get_or_insert_with(|| {
+                        format!("cut before {name}: {what}, above the cutoff {c:.4}")
+                    });
+                    break;
+                }
+            }
+            let other = self.run_on(settled, x, None, budget(sum));
             sum += other.total;
+            max = max.max(other.total);
             score.also_scored.push(other.total);
             if score.reason.is_none()
                 && let Some(r) = other.reason
@@ -116,7 +127,7 @@ impl Evaluator {
                 score.reason = Some(format!("on {name}: {r}"));
             }
         }
-        score.total = sum / models;
+        score.total = if worst { max } else { sum / models };
         score
     }
 

@@ -1082,7 +1082,13 @@ fn run(cli: Cli) -> Result<()> {
                 .iter()
                 .zip(&ev.scenario().spec.also_scored_on)
             {
-                println!("  also scored on {model}: {total:?} (the score is the mean)");
+                println!(
+                    "  also scored on {model}: {total:?} (the score is the {})",
+                    match ev.scenario().spec.also_scored_as {
+                        sts_opt::scenario::Combine::Mean => "mean",
+                        sts_opt::scenario::Combine::Worst => "worst",
+                    }
+                );
             }
             println!(
                 "  friction reversals {} (a friction force > {} N flipping direction between two steps; \

@@ -203,10 +203,13 @@ pub struct ScenarioSpec {
     pub model: String,
     /// Other model files (relative to the scenario file) every candidate is also scored on, for
     /// a result that holds beyond one model (the next step of a continuation, another time
-    /// step): the score is the mean of the totals on `model` and on these. Each must have the
-    /// same DoFs, muscles, actuators and passive joints, by name and in order.
+    /// step): the score combines the totals on `model` and on these (`also_scored_as`). Each
+    /// must have the same DoFs, muscles, actuators and passive joints, by name and in order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub also_scored_on: Vec<String>,
+    /// How the totals on `model` and the `also_scored_on` models combine into the score.
+    #[serde(default, skip_serializing_if = "Combine::is_mean")]
+    pub also_scored_as: Combine,
     /// Controller.
     pub controller: ControllerSpec,
     /// Optimised prosthetic joints.
@@ -286,6 +289,25 @@ type Problem = (String, String);
 /// Adds (or, for shared symmetric names, reuses) a parameter.
 type AddParam<'a> =
     dyn FnMut(&mut ParameterSpace, String, ParamInit) -> Result<usize, Problem> + 'a;
+
+/// How a candidate's totals on several models make its score.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Combine {
+    /// Their mean (the default): rewards a candidate that is good on most models, even one
+    /// that fails on the hardest.
+    #[default]
+    Mean,
+    /// The worst (largest) of them: a candidate is as good as it is on its hardest model, for a
+    /// result that must hold on all (both time steps, both sides of a step).
+    Worst,
+}
+
+impl Combine {
+    /// Whether this is the default (`Mean`), which scenario files leave out.
+    pub fn is_mean(&self) -> bool {
+        *self == Combine::Mean
+    }
+}
 
 /// A scenario resolved against its model.
 #[derive(Debug, Clone)]

@@ -1249,7 +1249,7 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
 }
 
 #[test]
-fn also_scored_on_models_average_into_the_score() {
+fn also_scored_on_models_combine_into_the_score() {
     let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
     let r37 = "../models/continuation/c5h_r37_dt125.ron";
     let own = quick(step, &[]);
@@ -1272,6 +1272,29 @@ fn also_scored_on_models_average_into_the_score() {
     let cut = both.evaluate_with_cutoff(&x, cutoff);
     assert!(cut.total > cutoff && cut.total <= score.total, "{cut:?}");
     assert!(cut.reason.is_some_and(|r| r.contains("cut")));
+
+    // As the worst: the larger total; a cutoff below the scenario model's own score cuts it
+    // and the other model is not simulated; one between the two totals cuts above it.
+    let worst = Evaluator::new(quick(
+        step,
+        &[&format!("also_scored_on=[{r37:?}]"), "also_scored_as=Worst"],
+    ));
+    let score = worst.evaluate(&x);
+    assert_eq!(score.total, on_own.total.max(on_r37.total));
+    assert_eq!(score.also_scored, vec![on_r37.total]);
+    let (low, high) = (
+        on_own.total.min(on_r37.total),
+        on_own.total.max(on_r37.total),
+    );
+    let early = worst.evaluate_with_cutoff(&x, on_own.total * 0.5);
+    assert!(early.also_scored.is_empty(), "{early:?}");
+    assert!(early.total > on_own.total * 0.5 && early.total <= on_own.total);
+    assert!(early.reason.is_some_and(|r| r.contains("cut")));
+    let between = worst.evaluate_with_cutoff(&x, (low + high) / 2.0);
+    assert!(
+        between.total > (low + high) / 2.0 && between.total <= high,
+        "{between:?}"
+    );
 
     // The same model twice scores as once, bit for bit.
     let twice = quick(
