@@ -1,7 +1,7 @@
 //! One evaluation: bind a parameter vector to the scenario's controller and prosthesis, simulate
 //! the rise from the settled seated state, and score it (on the scenario's model, and on each of
-//! its `also_scored_on` models, whose scores it combines: their mean or the worst). Deterministic: the same vector always
-//! gives the bitwise same score.
+//! its `also_scored_on` models, whose scores it combines: their mean or the worst).
+//! Deterministic: the same vector always gives the bitwise same score.
 
 use crate::objective::{End, Measures, Score};
 use crate::output::{Table, record_row, trajectory_labels};

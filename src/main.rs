@@ -132,7 +132,8 @@ enum Command {
     /// Write the init file of the next optimisation from a result's .par file: every mean set to
     /// the entry's value, stds kept or edited by name pattern (`*` = any characters), then
     /// printed as "N parameters, M free". Edits apply in this order: --stds-from, --stds-of,
-    /// --scale, --std, --lock, --only, --value. Point a scenario's `optimizer.init_file` at the output.
+    /// --scale, --std, --lock, --only, --value. Point a scenario's `optimizer.init_file` at the
+    /// output.
     /// Example, standing searched alone with 5 times the stds:
     /// `sts-opt init best.par --out start.par --only 'phase3.*' --scale 'phase3.*=5'`
     Init {

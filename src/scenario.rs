@@ -399,6 +399,13 @@ fn patch_value(raw: &ron::value::RawValue) -> Result<serde_json::Value, String> 
     serde_json::to_value(value).map_err(|e| e.to_string())
 }
 
+/// How many `#` open a raw string whose `r` comes just before `after` (`r#"…"#`: 1), or `None`
+/// when `after` does not open one (`r#type`, a raw identifier, does not).
+fn raw_string_hashes(after: &[char]) -> Option<usize> {
+    let hashes = after.iter().take_while(|&&h| h == '#').count();
+    (after.get(hashes) == Some(&'"')).then_some(hashes)
+}
+
 /// `text` with every bare capitalised name that stands as a value quoted (`X` -> `"X"`): not
 /// `None` or `NaN`, not a name before `(` (`Some(1)`, a struct name) or a field name before
 /// `:`, and nothing inside strings or comments.
@@ -415,8 +422,8 @@ fn quote_bare_variants(text: &str) -> String {
                 i += if chars[i] == '\\' { 2 } else { 1 };
             }
             i = (i + 1).min(chars.len());
-        } else if c == 'r' && matches!(chars.get(i + 1), Some('"' | '#')) {
-            let hashes = chars[i + 1..].iter().take_while(|&&h| h == '#').count();
+        } else if c == 'r' && raw_string_hashes(&chars[i + 1..]).is_some() {
+            let hashes = raw_string_hashes(&chars[i + 1..]).unwrap_or(0);
             let close: String = std::iter::once('"')
                 .chain("#".repeat(hashes).chars())
                 .collect();
@@ -1030,5 +1037,28 @@ impl Scenario {
             Arc::make_mut(model).time_step = time_step;
         }
         Ok(self)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::quote_bare_variants;
+
+    #[test]
+    fn bare_variant_names_are_quoted_and_nothing_else() {
+        let cases = [
+            ("Diagonal", r#""Diagonal""#),
+            (
+                "(axis: X, n: None, f: NaN, s: Some(Y), t: Foo(1), u: [Z])",
+                r#"(axis: "X", n: None, f: NaN, s: Some("Y"), t: Foo(1), u: ["Z"])"#,
+            ),
+            (r##"r#"a "B" c"#"##, r##"r#"a "B" c"#"##),
+            ("\"q \\\" W\"", "\"q \\\" W\""),
+            ("// C\nD /* E */", "// C\n\"D\" /* E */"),
+            ("(r#type: X, x: 1e5)", r#"(r#type: "X", x: 1e5)"#),
+        ];
+        for (text, quoted) in cases {
+            assert_eq!(quote_bare_variants(text), quoted, "{text}");
+        }
     }
 }
