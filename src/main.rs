@@ -1047,6 +1047,7 @@ fn run(cli: Cli) -> Result<()> {
             overrides,
         } => {
             let (mut s, x, _) = scenario_and_values(&input, scenario, &overrides)?;
+            let own_step = s.model.time_step;
             if let Some(dt) = time_step {
                 s = s.with_time_step(dt).map_err(|e| anyhow::anyhow!(e))?;
             }
@@ -1075,6 +1076,9 @@ fn run(cli: Cli) -> Result<()> {
                     .as_ref()
                     .map_or(String::new(), |r| format!("; {r}"))
             );
+            if let Some(dt) = time_step {
+                println!("  time step {dt:e} s (--time-step; the model's own is {own_step:e} s)");
+            }
             for t in &score.terms {
                 println!("  {:<20} {:>14.6} -> {:.6}", t.name, t.value, t.weighted);
             }

@@ -14,7 +14,8 @@ pub fn path(rel: &str) -> PathBuf {
 
 /// A fresh folder under the system's temporary folder, named `sts-opt-<label>-<process id>`,
 /// removed when dropped. A panicking test keeps its folder so that the files behind the failure
-/// can be read.
+/// can be read. The tests of one binary share the process id and run in parallel, so each needs
+/// its own label.
 pub struct Scratch(PathBuf);
 
 impl Scratch {
