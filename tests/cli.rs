@@ -303,14 +303,22 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     let half = eval("eval-half-step", &["--time-step", "0.000125"]);
     assert_ne!(half["total"], score["total"]);
     assert!((time(&half) - 0.25).abs() < 1e-9, "{half}");
-    let bad = sts_opt(&[
-        "eval",
-        dir("straight").to_str().unwrap(),
-        "--out",
-        root.join("eval-bad").to_str().unwrap(),
-        "--time-step",
-        "0.1",
-    ]);
+    let at_step = |out: &str, step: &str| {
+        sts_opt(&[
+            "eval",
+            dir("straight").to_str().unwrap(),
+            "--out",
+            root.join(out).to_str().unwrap(),
+            "--time-step",
+            step,
+        ])
+    };
+    let printed = at_step("eval-half-step", "0.000125");
+    assert!(
+        String::from_utf8_lossy(&printed.stdout)
+            .contains("time step 1.25e-4 s (--time-step; the model's own is 2.5e-4 s)")
+    );
+    let bad = at_step("eval-bad", "0.1");
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("at most 0.01 s"));
 }
