@@ -1194,14 +1194,15 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
         only: vec!["phase3.a.*".into()],
         ..InitEdit::default()
     };
-    let stds: Vec<f64> = only
-        .apply(&file)
-        .unwrap()
-        .entries
-        .iter()
-        .map(|e| e.std)
-        .collect();
-    assert_eq!(stds, vec![0.0, 0.0, 0.1, 0.0]);
+    let stds_after = |edit: &InitEdit| -> Vec<f64> {
+        edit.apply(&file)
+            .unwrap()
+            .entries
+            .iter()
+            .map(|e| e.std)
+            .collect()
+    };
+    assert_eq!(stds_after(&only), vec![0.0, 0.0, 0.1, 0.0]);
     let typo = InitEdit {
         lock: vec!["phase4.*".into()],
         ..InitEdit::default()
@@ -1228,14 +1229,7 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
         scale: vec![("phase3.a.*".into(), 2.0)],
         ..InitEdit::default()
     };
-    let stds: Vec<f64> = reset
-        .apply(&file)
-        .unwrap()
-        .entries
-        .iter()
-        .map(|e| e.std)
-        .collect();
-    assert_eq!(stds, vec![0.0, 0.0, 1.4, 0.2]);
+    assert_eq!(stds_after(&reset), vec![0.0, 0.0, 1.4, 0.2]);
     let none_there = InitEdit {
         stds_of: vec![("phase2.*".into(), start)],
         ..InitEdit::default()
