@@ -422,8 +422,9 @@ fn quote_bare_variants(text: &str) -> String {
                 i += if chars[i] == '\\' { 2 } else { 1 };
             }
             i = (i + 1).min(chars.len());
-        } else if c == 'r' && raw_string_hashes(&chars[i + 1..]).is_some() {
-            let hashes = raw_string_hashes(&chars[i + 1..]).unwrap_or(0);
+        } else if c == 'r'
+            && let Some(hashes) = raw_string_hashes(&chars[i + 1..])
+        {
             let close: String = std::iter::once('"')
                 .chain("#".repeat(hashes).chars())
                 .collect();
