@@ -1284,6 +1284,29 @@ fn also_scored_on_models_combine_into_the_score() {
     assert!(early.also_scored.is_empty(), "{early:?}");
     assert!(early.total > on_own.total * 0.5 && early.total <= on_own.total);
     assert!(early.reason.is_some_and(|r| r.contains("cut")));
+    // A cutoff just below the scenario model's own score, on a horizon that ends 5 ms after the
+    // last bound check (every 10 ms): the bound never passes the cutoff during the run, so the
+    // model finishes above it, and the other model is cut before it is simulated.
+    let odd = "objective.duration=0.255";
+    let own_odd = alone(quick(step, &[odd])).total;
+    let worst_odd = Evaluator::new(quick(
+        step,
+        &[
+            &format!("also_scored_on=[{r37:?}]"),
+            "also_scored_as=Worst",
+            odd,
+        ],
+    ));
+    let finished = worst_odd.evaluate_with_cutoff(&x, own_odd - 1e-9);
+    assert!(finished.also_scored.is_empty(), "{finished:?}");
+    assert_eq!(finished.total, own_odd);
+    assert!(
+        finished
+            .reason
+            .as_ref()
+            .is_some_and(|r| r.starts_with("cut before") && r.contains("worst at least")),
+        "{finished:?}"
+    );
     let between = worst.evaluate_with_cutoff(&x, (low + high) / 2.0);
     assert!(
         between.total > (low + high) / 2.0 && between.total <= high,
