@@ -1,6 +1,6 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
 //! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12, 17,
-//! 22 and 25 reproduce and stand.
+//! 22, 25, 27, 28 and 36 reproduce and stand (step 29 reproduces its mean).
 
 mod common;
 
@@ -317,4 +317,32 @@ fn continuation_step_29_reproduces_its_mean_over_two_models() {
     let (time, pelvis) = (series("time"), series("pelvis_ty"));
     assert!(*time.last().unwrap() < 3.0);
     assert!(window(&time, &pelvis, 2.2, 2.5).iter().all(|p| *p >= 0.92));
+}
+
+/// Step 36 (the myodesis: rect_fem_l and hamstrings_l both end on the distal femur, with the
+/// slack lengths that keep their seated fibre lengths): upright on two straight knees with both
+/// feet loaded from 2.0 to 3.2 s; then it falls backward, given up at 4.059 s (README).
+#[test]
+fn continuation_step_36_reproduces_and_stands_with_the_myodesis() {
+    assert_stands(
+        &replay_step(
+            "36_myodesis_rise_open",
+            "4.059 s simulated; given up at t = 4.059 s",
+        ),
+        Hold {
+            from: 2.0,
+            to: 3.2,
+            limit: 0.94,
+        },
+        Hold {
+            from: 2.0,
+            to: 3.2,
+            limit: 5.0,
+        },
+        Hold {
+            from: 2.0,
+            to: 3.2,
+            limit: 150.0,
+        },
+    );
 }
