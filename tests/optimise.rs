@@ -1246,14 +1246,17 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
 fn also_scored_on_models_combine_into_the_score() {
     let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
     let r37 = "../models/continuation/c5h_r37_dt125.ron";
-    let own = quick(step, &[]);
+    // A horizon that ends 5 ms after the last bound check (every 10 ms), so that a model can
+    // finish above a cutoff without being cut during its run (the `cut before` case below).
+    let scenario = |extra: &[&str]| quick(step, &[&["objective.duration=0.255"], extra].concat());
+    let own = scenario(&[]);
     let x = own.params.means();
     let alone = |s: Scenario| Evaluator::new(s).evaluate(&x);
     let on_own = alone(own.clone());
-    let on_r37 = alone(quick(step, &[&format!("model={r37}")]));
+    let on_r37 = alone(scenario(&[&format!("model={r37}")]));
     assert_ne!(on_own.total, on_r37.total, "the two models differ");
 
-    let both = Evaluator::new(quick(step, &[&format!("also_scored_on=[{r37:?}]")]));
+    let both = Evaluator::new(scenario(&[&format!("also_scored_on=[{r37:?}]")]));
     let score = both.evaluate(&x);
     assert_eq!(score.total, (on_own.total + on_r37.total) / 2.0);
     assert_eq!(score.also_scored, vec![on_r37.total]);
@@ -1269,10 +1272,10 @@ fn also_scored_on_models_combine_into_the_score() {
 
     // As the worst: the larger total; a cutoff below the scenario model's own score cuts it
     // and the other model is not simulated; one between the two totals cuts above it.
-    let worst = Evaluator::new(quick(
-        step,
-        &[&format!("also_scored_on=[{r37:?}]"), "also_scored_as=Worst"],
-    ));
+    let worst = Evaluator::new(scenario(&[
+        &format!("also_scored_on=[{r37:?}]"),
+        "also_scored_as=Worst",
+    ]));
     let score = worst.evaluate(&x);
     assert_eq!(score.total, on_own.total.max(on_r37.total));
     assert_eq!(score.also_scored, vec![on_r37.total]);
@@ -1284,22 +1287,12 @@ fn also_scored_on_models_combine_into_the_score() {
     assert!(early.also_scored.is_empty(), "{early:?}");
     assert!(early.total > on_own.total * 0.5 && early.total <= on_own.total);
     assert!(early.reason.is_some_and(|r| r.contains("cut")));
-    // A cutoff just below the scenario model's own score, on a horizon that ends 5 ms after the
-    // last bound check (every 10 ms): the bound never passes the cutoff during the run, so the
-    // model finishes above it, and the other model is cut before it is simulated.
-    let odd = "objective.duration=0.255";
-    let own_odd = alone(quick(step, &[odd])).total;
-    let worst_odd = Evaluator::new(quick(
-        step,
-        &[
-            &format!("also_scored_on=[{r37:?}]"),
-            "also_scored_as=Worst",
-            odd,
-        ],
-    ));
-    let finished = worst_odd.evaluate_with_cutoff(&x, own_odd - 1e-9);
+    // A cutoff just below the scenario model's own score: its bound never passes the cutoff
+    // during the run, so the model finishes above it, and the other model is cut before it is
+    // simulated.
+    let finished = worst.evaluate_with_cutoff(&x, on_own.total - 1e-9);
     assert!(finished.also_scored.is_empty(), "{finished:?}");
-    assert_eq!(finished.total, own_odd);
+    assert_eq!(finished.total, on_own.total);
     assert!(
         finished
             .reason
@@ -1314,10 +1307,7 @@ fn also_scored_on_models_combine_into_the_score() {
     );
 
     // The same model twice scores as once, bit for bit.
-    let twice = quick(
-        step,
-        &["also_scored_on=[\"../models/continuation/c5h_r44_dt125.ron\"]"],
-    );
+    let twice = scenario(&["also_scored_on=[\"../models/continuation/c5h_r44_dt125.ron\"]"]);
     assert_eq!(alone(twice).total, on_own.total);
 
     // A model whose muscles differ is refused: the parameters would mean other things on it.
