@@ -346,3 +346,31 @@ fn continuation_step_36_reproduces_and_stands_with_the_myodesis() {
         },
     );
 }
+
+/// Step 39 (the myodesis with the re-attached tendons a quarter of the way to the thesis's slack
+/// lengths): upright on two straight knees with both feet loaded from 2.1 to 4.0 s, the intact
+/// leg carrying more; then it falls to the intact side, given up at 4.995 s (README).
+#[test]
+fn continuation_step_39_reproduces_and_stands_a_quarter_of_the_way_to_the_thesis_slacks() {
+    assert_stands(
+        &replay_step(
+            "39_myodesis_slack_25",
+            "4.995 s simulated; given up at t = 4.995 s",
+        ),
+        Hold {
+            from: 2.1,
+            to: 4.0,
+            limit: 0.94,
+        },
+        Hold {
+            from: 2.1,
+            to: 4.0,
+            limit: 2.0,
+        },
+        Hold {
+            from: 2.1,
+            to: 4.0,
+            limit: 60.0,
+        },
+    );
+}
