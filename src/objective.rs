@@ -50,8 +50,8 @@ fn default_slow_twitch() -> f64 {
 }
 
 /// A range penalty (SCONE semantics): per sample p = a·|e| + s·e² with e the distance outside
-/// [min, max] (degrees for rotations, m for translations), averaged over time; below `threshold`
-/// the term counts 0.
+/// [min, max] (degrees for rotations, m for translations), averaged over the samples of its
+/// window [`start_time`, `end_time`]; below `threshold` the term counts 0.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RangeSpec {
@@ -77,6 +77,18 @@ pub struct RangeSpec {
     /// Active from this time (s).
     #[serde(default)]
     pub start_time: f64,
+    /// Active until this time (s); none (the default) is to the end of the simulation. Lets a
+    /// term shape one part of the motion only (the seated lean, say) without also charging
+    /// what the body does later.
+    #[serde(default)]
+    pub end_time: Option<f64>,
+}
+
+impl RangeSpec {
+    /// Whether the term samples the state at time `t` (s).
+    fn active_at(&self, t: f64) -> bool {
+        t >= self.start_time && self.end_time.is_none_or(|end| t <= end)
+    }
 }
 
 /// A foot kept in place: ∫|y − y(0)| dt / T (vertical) and
@@ -317,6 +329,12 @@ impl Measures {
                     r.name, r.min, r.max
                 )));
             }
+            if let Some(end) = r.end_time.filter(|&end| end < r.start_time) {
+                return Err(ObjectiveError(format!(
+                    "range `{}`: end_time {end} s is before start_time {} s",
+                    r.name, r.start_time
+                )));
+            }
             let dofs = r
                 .dofs
                 .iter()
@@ -423,7 +441,7 @@ impl Measures {
             self.task_samples += 1.0;
         }
         for r in &mut self.ranges {
-            if t < r.spec.start_time {
+            if !r.spec.active_at(t) {
                 continue;
             }
             let mut p = 0.0;
@@ -491,8 +509,11 @@ impl Measures {
         } else {
             return;
         };
-        // At most this many samples fall in [start, duration] (one spare for rounding).
-        let samples_after = |start: f64| ((duration - start.max(0.0)) / dt).ceil() + 1.0;
+        // At most this many samples fall in [start, end] (one spare for rounding).
+        let samples_between = |start: f64, end: f64| {
+            ((end.min(duration) - start.max(0.0)).max(0.0) / dt).ceil() + 1.0
+        };
+        let samples_after = |start: f64| samples_between(start, duration);
         f(
             format_args!("task"),
             self.task_sum / samples_after(s.task.start_time),
@@ -515,7 +536,8 @@ impl Measures {
             s.energy.trunk_torque_weight,
         );
         for r in &self.ranges {
-            let mean = r.sum / samples_after(r.spec.start_time);
+            let end = r.spec.end_time.unwrap_or(duration);
+            let mean = r.sum / samples_between(r.spec.start_time, end);
             let value = if mean < r.spec.threshold { 0.0 } else { mean };
             f(format_args!("{}", r.spec.name), value, r.spec.weight);
         }

@@ -776,6 +776,75 @@ fn objective_terms_on_synthetic_trajectories() {
 }
 
 #[test]
+fn a_range_term_with_an_end_time_counts_only_its_window() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let knee = m.dof_index("knee_angle_r").unwrap();
+    let knee_l = m.dof_index("knee_angle_l").unwrap();
+    let run = |end_time: Option<f64>| {
+        let mut o = objective();
+        let r = o
+            .ranges
+            .iter_mut()
+            .find(|r| r.name == "knee_overextension")
+            .unwrap();
+        r.start_time = 0.5;
+        r.end_time = end_time;
+        let mut measures = Measures::new(&o, &m).unwrap();
+        let mut s = SimState::new(&m);
+        s.q[knee_l] = -10f64.to_radians(); // inside [−180°, −5°]
+        let mut bounds = Vec::new();
+        for k in 1..=2000 {
+            s.time = k as f64 * 1e-3;
+            // 7° past the −5° limit before 0.5 s, 3° past until 1 s, 9° past after.
+            let past: f64 = if s.time < 0.5 {
+                7.0
+            } else if s.time <= 1.0 {
+                3.0
+            } else {
+                9.0
+            };
+            s.q[knee] = (past - 5.0).to_radians();
+            measures.update(&m, &s, 1e-3);
+            bounds.push(measures.lower_bound());
+        }
+        (measures.finish(sts_opt::objective::End::Complete), bounds)
+    };
+    // Window 0.5-1 s: 3° at every sample, whatever comes before and after.
+    let (windowed, bounds) = run(Some(1.0));
+    let v = term(&windowed, "knee_overextension");
+    assert!((v - 3.0).abs() < 1e-6, "{v}");
+    assert!(bounds.iter().all(|&b| b <= windowed.total + 1e-12));
+    // No end: 0.5-2 s, a third at 3° and two thirds at 9°.
+    let (open, _) = run(None);
+    let v = term(&open, "knee_overextension");
+    assert!((v - 7.0).abs() < 2e-2, "{v}");
+    // A scenario names the end as a plain number.
+    let s = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &["objective.ranges.knee_overextension.end_time=1.2".to_string()],
+    )
+    .unwrap();
+    let r = s.spec.objective.ranges.iter();
+    let ends: Vec<_> = r.map(|r| (r.name.as_str(), r.end_time)).collect();
+    assert!(
+        ends.contains(&("knee_overextension", Some(1.2))),
+        "{ends:?}"
+    );
+    assert!(ends.contains(&("lumbar_extension", None)), "{ends:?}");
+    // A window that ends before it starts is refused, naming the term.
+    let mut o = objective();
+    let r = o
+        .ranges
+        .iter_mut()
+        .find(|r| r.name == "pelvis_tilt")
+        .unwrap();
+    r.start_time = 1.0;
+    r.end_time = Some(0.5);
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(e.contains("pelvis_tilt") && e.contains("end_time"), "{e}");
+}
+
+#[test]
 fn foot_sliding_counts_only_beyond_its_allowance() {
     let m = common::model("scenarios/models/baseline.ron");
     let mut o = objective();
