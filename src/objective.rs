@@ -79,8 +79,9 @@ pub struct RangeSpec {
     pub start_time: f64,
     /// Active until this time (s); none (the default) is to the end of the simulation. Lets a
     /// term shape one part of the motion only (the seated lean, say) without also charging
-    /// what the body does later.
-    #[serde(default)]
+    /// what the body does later. Left out of a written scenario when none, so that a scenario
+    /// without an end resolves to the same text (and hash) as before the field existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub end_time: Option<f64>,
 }
 
