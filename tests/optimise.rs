@@ -707,6 +707,11 @@ fn term(score: &sts_opt::objective::Score, name: &str) -> f64 {
     score.terms.iter().find(|t| t.name == name).unwrap().value
 }
 
+/// The objective's range term called `name`, to edit.
+fn range_mut<'a>(o: &'a mut ObjectiveSpec, name: &str) -> &'a mut sts_opt::objective::RangeSpec {
+    o.ranges.iter_mut().find(|r| r.name == name).unwrap()
+}
+
 #[test]
 fn objective_terms_on_synthetic_trajectories() {
     let m = common::model("scenarios/models/baseline.ron");
@@ -782,11 +787,7 @@ fn a_range_term_with_an_end_time_counts_only_its_window() {
     let knee_l = m.dof_index("knee_angle_l").unwrap();
     let run = |end_time: Option<f64>| {
         let mut o = objective();
-        let r = o
-            .ranges
-            .iter_mut()
-            .find(|r| r.name == "knee_overextension")
-            .unwrap();
+        let r = range_mut(&mut o, "knee_overextension");
         r.start_time = 0.5;
         r.end_time = end_time;
         let mut measures = Measures::new(&o, &m).unwrap();
@@ -833,11 +834,7 @@ fn a_range_term_with_an_end_time_counts_only_its_window() {
     assert!(ends.contains(&("lumbar_extension", None)), "{ends:?}");
     // A window that ends before it starts is refused, naming the term.
     let mut o = objective();
-    let r = o
-        .ranges
-        .iter_mut()
-        .find(|r| r.name == "pelvis_tilt")
-        .unwrap();
+    let r = range_mut(&mut o, "pelvis_tilt");
     r.start_time = 1.0;
     r.end_time = Some(0.5);
     let e = Measures::new(&o, &m).err().unwrap().to_string();
