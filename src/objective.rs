@@ -165,6 +165,49 @@ pub struct ObjectiveSpec {
     /// before a candidate can lift off, where the task term is still flat.
     #[serde(default)]
     pub seat_load: Option<SeatLoadSpec>,
+    /// Limits on one contact group's share of a summed vertical load (a search aid, not a thesis
+    /// term): the prosthetic foot's share of both feet's load, say, so that the intact leg, whose
+    /// ankle muscles can move the centre of pressure, carries enough weight to balance.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub load_share: Vec<LoadShareSpec>,
+}
+
+/// A load-share term: per sample, e = max(0, F_group / ΣF_of − `max`) with F the vertical forces
+/// (N) of contact groups, averaged over the samples of [`start_time`, `end_time`]. A sample whose
+/// summed load is below `min_load` (a fraction of body weight: airborne or fallen) counts 0.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoadShareSpec {
+    /// Term name in the breakdown.
+    pub name: String,
+    /// Contact group whose share is limited (`foot_l`).
+    pub group: String,
+    /// Contact groups whose summed vertical force is the whole; must include `group`.
+    pub of: Vec<String>,
+    /// Largest share (0-1) that is not charged.
+    pub max: f64,
+    /// Weight (per unit of share above `max`).
+    pub weight: f64,
+    /// Summed load (fraction of body weight) below which a sample counts 0.
+    #[serde(default = "default_min_load")]
+    pub min_load: f64,
+    /// Active from this time (s).
+    #[serde(default)]
+    pub start_time: f64,
+    /// Active until this time (s); none (the default) is to the end of the simulation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_time: Option<f64>,
+}
+
+fn default_min_load() -> f64 {
+    0.5
+}
+
+impl LoadShareSpec {
+    /// Whether the term samples the state at time `t` (s).
+    fn active_at(&self, t: f64) -> bool {
+        t >= self.start_time && self.end_time.is_none_or(|end| t <= end)
+    }
 }
 
 /// The seat-load term: mean vertical force of a contact group as a fraction of body weight from
@@ -232,6 +275,7 @@ pub struct Measures {
     ranges: Vec<Range>,
     feet: Vec<Foot>,
     seat: Option<SeatLoad>,
+    shares: Vec<LoadShare>,
     muscle_mass: Vec<f64>,
     body_mass: f64,
     task_sum: f64,
@@ -252,6 +296,16 @@ struct SeatLoad {
     body_weight: f64,
     sum: f64,
     last: f64,
+}
+
+/// A resolved load-share term and its accumulators.
+#[derive(Debug, Clone)]
+struct LoadShare {
+    group: usize,
+    of: Vec<usize>,
+    min_load: f64,
+    sum: f64,
+    samples: f64,
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -398,6 +452,41 @@ impl Measures {
                 })
             })
             .transpose()?;
+        let group = |term: &str, g: &str| {
+            model
+                .contact_groups
+                .iter()
+                .position(|n| n == g)
+                .ok_or_else(|| {
+                    ObjectiveError(format!("load_share `{term}`: unknown contact group `{g}`"))
+                })
+        };
+        let mut shares = Vec::new();
+        for ls in &spec.load_share {
+            if !ls.of.contains(&ls.group) {
+                return Err(ObjectiveError(format!(
+                    "load_share `{}`: `of` {:?} does not include its group `{}`",
+                    ls.name, ls.of, ls.group
+                )));
+            }
+            if let Some(end) = ls.end_time.filter(|&end| end < ls.start_time) {
+                return Err(ObjectiveError(format!(
+                    "load_share `{}`: end_time {end} s is before start_time {} s",
+                    ls.name, ls.start_time
+                )));
+            }
+            shares.push(LoadShare {
+                group: group(&ls.name, &ls.group)?,
+                of: ls
+                    .of
+                    .iter()
+                    .map(|g| group(&ls.name, g))
+                    .collect::<Result<_, _>>()?,
+                min_load: ls.min_load * model.weight(),
+                sum: 0.0,
+                samples: 0.0,
+            });
+        }
         let md = &model.muscle_dynamics;
         let muscle_mass = model
             .muscles
@@ -414,6 +503,7 @@ impl Measures {
             ranges,
             feet,
             seat,
+            shares,
             muscle_mass,
             body_mass: model.total_mass(),
             task_sum: 0.0,
@@ -481,6 +571,17 @@ impl Measures {
             if t >= spec.start_time {
                 seat.sum += seat.last * dt;
             }
+        }
+        for (ls, spec) in self.shares.iter_mut().zip(&self.spec.load_share) {
+            if !spec.active_at(t) {
+                continue;
+            }
+            let load = |g: usize| state.contacts[g].force.y.max(0.0);
+            let whole: f64 = ls.of.iter().map(|&g| load(g)).sum();
+            if whole >= ls.min_load {
+                ls.sum += (load(ls.group) / whole - spec.max).max(0.0);
+            }
+            ls.samples += 1.0;
         }
         for f in &mut self.feet {
             let p = state.body_poses[f.body].translation.vector;
@@ -557,6 +658,11 @@ impl Measures {
         if let (Some(seat), Some(spec)) = (&self.seat, &s.seat_load) {
             let window = (duration - spec.start_time).max(dt);
             f(format_args!("seat_load"), seat.sum / window, spec.weight);
+        }
+        for (ls, spec) in self.shares.iter().zip(&s.load_share) {
+            let end = spec.end_time.unwrap_or(duration);
+            let value = ls.sum / samples_between(spec.start_time, end);
+            f(format_args!("{}", spec.name), value, spec.weight);
         }
         f(format_args!("fall"), 0.0, s.fall_weight);
     }
@@ -675,6 +781,14 @@ impl Measures {
                 (seat.sum + seat.last * lost) / window,
                 spec.weight,
             );
+        }
+        for (ls, spec) in self.shares.iter().zip(&s.load_share) {
+            let value = if ls.samples > 0.0 {
+                ls.sum / ls.samples
+            } else {
+                0.0
+            };
+            push(&spec.name, value, spec.weight);
         }
         push(
             "fall",

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use sts_opt::evaluate::Evaluator;
-use sts_opt::objective::{Measures, ObjectiveSpec};
+use sts_opt::objective::{LoadShareSpec, Measures, ObjectiveSpec};
 use sts_opt::optim::cmaes::Covariance;
 use sts_opt::optim::run::{
     Outcome, Reporter, RunError, create_run_dir, drive, initial_checkpoint, read_checkpoint,
@@ -912,6 +912,87 @@ fn the_seat_load_term_is_the_mean_load_left_on_the_chair() {
             &m
         )
         .is_err()
+    );
+}
+
+/// A load-share term on the left foot's share of both feet's load, 0.5 allowed, from `start` s.
+fn prosthetic_share(start_time: f64, end_time: Option<f64>) -> LoadShareSpec {
+    LoadShareSpec {
+        name: "prosthetic_share".into(),
+        group: "foot_l".into(),
+        of: vec!["foot_l".into(), "foot_r".into()],
+        max: 0.5,
+        weight: 10.0,
+        min_load: 0.5,
+        start_time,
+        end_time,
+    }
+}
+
+#[test]
+fn the_load_share_term_charges_the_share_above_its_maximum() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let group = |g: &str| m.contact_groups.iter().position(|n| n == g).unwrap();
+    let (left, right) = (group("foot_l"), group("foot_r"));
+    let run = |share: LoadShareSpec| {
+        let mut o = objective();
+        o.load_share = vec![share];
+        let mut measures = Measures::new(&o, &m).unwrap();
+        let mut s = SimState::new(&m);
+        let mut bounds = Vec::new();
+        for k in 1..=2000 {
+            s.time = k as f64 * 1e-3;
+            // The left foot carries 80 % of the feet's load until 1 s, then 40 %, then 90 % of
+            // only 0.3 body weight in all from 1.5 s (a fall); the right foot the rest.
+            let l = if s.time <= 1.0 {
+                0.8
+            } else if s.time <= 1.5 {
+                0.4
+            } else {
+                0.9
+            };
+            let w = m.weight();
+            let whole = if s.time <= 1.5 { w } else { 0.3 * w };
+            s.contacts[left].force.y = l * whole;
+            s.contacts[right].force.y = (1.0 - l) * whole;
+            measures.update(&m, &s, 1e-3);
+            bounds.push(measures.lower_bound());
+        }
+        let score = measures.finish(sts_opt::objective::End::Complete);
+        assert!(bounds.iter().all(|&b| b <= score.total + 1e-12));
+        score
+    };
+    // 0.5-1 s: 0.8 of the load, 0.3 above the maximum, at every sample.
+    let v = term(&run(prosthetic_share(0.5, Some(1.0))), "prosthetic_share");
+    assert!((v - 0.3).abs() < 1e-9, "{v}");
+    // 0-2 s: 0.3 for the first half, under the maximum to 1.5 s, and the light samples after
+    // count 0.
+    let score = run(prosthetic_share(0.0, None));
+    let v = term(&score, "prosthetic_share");
+    assert!((v - 0.15).abs() < 1e-3, "{v}");
+    let weighted = score.terms.iter().find(|t| t.name == "prosthetic_share");
+    assert!((weighted.unwrap().weighted - 1.5).abs() < 1e-2);
+    // Bad terms are refused with their name: a group outside its whole, an unknown group, an
+    // end before the start.
+    let mut o = objective();
+    let mut bad = prosthetic_share(0.0, None);
+    bad.of = vec!["foot_r".into()];
+    o.load_share = vec![bad];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(
+        e.contains("prosthetic_share") && e.contains("does not include"),
+        "{e}"
+    );
+    let mut bad = prosthetic_share(0.0, None);
+    bad.of.push("hand".into());
+    o.load_share = vec![bad];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(e.contains("unknown contact group `hand`"), "{e}");
+    o.load_share = vec![prosthetic_share(1.0, Some(0.5))];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(
+        e.contains("prosthetic_share") && e.contains("end_time"),
+        "{e}"
     );
 }
 
