@@ -164,6 +164,11 @@ enum Command {
         /// PATTERN=VALUE: set value and mean of matching parameters (repeatable).
         #[arg(long, value_parser = parse_pattern_number)]
         value: Vec<(String, f64)>,
+        /// Check the written file against this scenario's parameters, as `run` would start from
+        /// it: warns of names that match no parameter and of values outside their bounds (a
+        /// .par file has no bounds; the run would start those at the nearer bound).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
     },
     /// Re-simulate a parameter file (or a run folder's best.par): writes trajectory.sto/.csv and
     /// score.json (total and per-term breakdown) to --out, and prints the score.
@@ -377,6 +382,24 @@ fn read_par(input: &Path) -> Result<(ParFile, PathBuf)> {
 }
 
 /// The scenario and parameter values of a run folder (its best.par) or a .par file (scenario
+/// Prints to stderr what a scenario could not take from its init file as given: names that match
+/// no parameter, and start values outside their bounds (which start at the nearer bound).
+fn warn_init_report(report: &sts_opt::params::InitReport) {
+    for n in &report.unmatched {
+        eprintln!("warning: init file parameter `{n}` matches no parameter of the scenario");
+    }
+    for c in &report.clamped {
+        eprintln!(
+            "warning: init file starts `{}` at {}, outside its bounds [{}, {}]: it starts at {} instead",
+            c.name,
+            c.value,
+            c.min,
+            c.max,
+            c.value.clamp(c.min, c.max)
+        );
+    }
+}
+
 /// beside it unless given). Lists names that match nothing and parameters the file lacks.
 fn scenario_and_values(
     input: &Path,
@@ -771,21 +794,7 @@ fn run(cli: Cli) -> Result<()> {
                 overrides.push(format!("optimizer.init_use_values={init_values}"));
             }
             let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
-            for n in &s.init_report.unmatched {
-                eprintln!(
-                    "warning: init file parameter `{n}` matches no parameter of the scenario"
-                );
-            }
-            for c in &s.init_report.clamped {
-                eprintln!(
-                    "warning: init file starts `{}` at {}, outside its bounds [{}, {}]: it starts at {} instead",
-                    c.name,
-                    c.value,
-                    c.min,
-                    c.max,
-                    c.value.clamp(c.min, c.max)
-                );
-            }
+            warn_init_report(&s.init_report);
             let name = name.unwrap_or_else(default_run_name);
             let dir = create_run_dir(&s, &results, &name).map_err(|e| anyhow::anyhow!("{e}"))?;
             let cp = initial_checkpoint(&s);
@@ -882,6 +891,7 @@ fn run(cli: Cli) -> Result<()> {
             lock,
             only,
             value,
+            scenario,
         } => {
             let edit = InitEdit {
                 stds_from: stds_from
@@ -909,6 +919,22 @@ fn run(cli: Cli) -> Result<()> {
                 out.display(),
                 par.entries.len()
             );
+            if let Some(scenario) = scenario {
+                let abs = std::fs::canonicalize(&out)
+                    .with_context(|| format!("cannot read back {}", out.display()))?;
+                let overrides = [
+                    format!("optimizer.init_file={:?}", abs.display().to_string()),
+                    "optimizer.init_use_values=true".to_string(),
+                ];
+                let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+                warn_init_report(&s.init_report);
+                println!(
+                    "checked against {}: {} unmatched, {} outside their bounds",
+                    scenario.display(),
+                    s.init_report.unmatched.len(),
+                    s.init_report.clamped.len()
+                );
+            }
         }
         Command::ExportOsim {
             model,

@@ -417,6 +417,46 @@ fn resolve_prints_a_patch_as_the_scenario_it_stands_for() {
 }
 
 #[test]
+fn init_checks_its_output_against_a_scenario_bounds() {
+    // The prosthetic knee's stiffness is bounded to [0, 5] Nm/deg in the prosthesis scenarios:
+    // a .par file has no bounds, so only a check against the scenario can say 7 is outside.
+    let dir = common::Scratch::new("cli-init-bounds");
+    let out_file = dir.join("start.par");
+    let init = |value: &str| {
+        sts_opt(&[
+            "init",
+            "results/prosthesis/continuation/51_myodesis_slack_48/best.par",
+            "--out",
+            &out_file.display().to_string(),
+            "--value",
+            value,
+            "--scenario",
+            "scenarios/continuation/52_myodesis_slack_50.ron",
+        ])
+    };
+    let out = init("prosthesis.knee.stiffness=7");
+    assert_succeeded(&out);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("`prosthesis.knee.stiffness` at 7, outside its bounds [0, 5]"),
+        "{stderr}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("0 unmatched, 1 outside their bounds"),
+        "{stdout}"
+    );
+    let out = init("prosthesis.knee.stiffness=0.2");
+    assert_succeeded(&out);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("warning"));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("0 unmatched, 0 outside their bounds"),
+        "{stdout}"
+    );
+}
+
+#[test]
 fn init_reproduces_the_committed_start_of_a_continuation_step() {
     // Step 17 searched standing alone from step 16's best: phase 3 with 5 times its stds and the
     // standing transition at 0.1 s, everything else locked.
