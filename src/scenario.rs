@@ -255,8 +255,9 @@ pub struct ScenarioPatch {
     pub append: std::collections::BTreeMap<String, Vec<Box<ron::value::RawValue>>>,
 }
 
-/// How many base files a patch may stack on (more is taken for a cycle).
-const MAX_PATCH_DEPTH: usize = 32;
+/// How many base files a patch may stack on (more is taken for a cycle). A continuation writes
+/// each step as a patch on the step before, so real chains are deep: step 54 stacks on 32.
+const MAX_PATCH_DEPTH: usize = 256;
 
 /// The file names a scenario with a position (parse error) or a named item (semantic error).
 #[derive(Debug, Clone, thiserror::Error)]

@@ -419,6 +419,27 @@ fn a_scenario_patch_removes_list_items_by_their_fields() {
 }
 
 #[test]
+fn every_committed_scenario_loads() {
+    // The continuation writes each step as a patch on the step before, so its chains are deep
+    // (step 55 stacks on 33 bases); every step must still load, model and init file included.
+    let mut files = Vec::new();
+    for dir in ["scenarios", "scenarios/continuation"] {
+        for entry in std::fs::read_dir(common::path(dir)).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "ron") {
+                files.push(path);
+            }
+        }
+    }
+    assert!(files.len() > 50, "{}", files.len());
+    for f in &files {
+        if let Err(e) = load_scenario(f, &[]) {
+            panic!("{}: {e}", f.display());
+        }
+    }
+}
+
+#[test]
 fn bad_scenario_patches_are_located_errors() {
     let unknown = load_patch(
         "patch-unknown",
