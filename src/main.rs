@@ -381,7 +381,6 @@ fn read_par(input: &Path) -> Result<(ParFile, PathBuf)> {
     Ok((par, path))
 }
 
-/// The scenario and parameter values of a run folder (its best.par) or a .par file (scenario
 /// Prints to stderr what a scenario could not take from its init file as given: names that match
 /// no parameter, and start values outside their bounds (which start at the nearer bound).
 fn warn_init_report(report: &sts_opt::params::InitReport) {
@@ -400,6 +399,7 @@ fn warn_init_report(report: &sts_opt::params::InitReport) {
     }
 }
 
+/// The scenario and parameter values of a run folder (its best.par) or a .par file (scenario
 /// beside it unless given). Lists names that match nothing and parameters the file lacks.
 fn scenario_and_values(
     input: &Path,
