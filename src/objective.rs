@@ -88,8 +88,28 @@ pub struct RangeSpec {
 impl RangeSpec {
     /// Whether the term samples the state at time `t` (s).
     fn active_at(&self, t: f64) -> bool {
-        t >= self.start_time && self.end_time.is_none_or(|end| t <= end)
+        in_window(t, self.start_time, self.end_time)
     }
+}
+
+/// Refuses a term window (s) that ends before it starts, naming the `kind` of term and its `name`.
+fn check_window(
+    kind: &str,
+    name: &str,
+    start: f64,
+    end: Option<f64>,
+) -> Result<(), ObjectiveError> {
+    match end.filter(|&end| end < start) {
+        Some(end) => Err(ObjectiveError(format!(
+            "{kind} `{name}`: end_time {end} s is before start_time {start} s"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// Whether `t` lies in the window [`start`, `end`] (s) of a term; no end is open-ended.
+fn in_window(t: f64, start: f64, end: Option<f64>) -> bool {
+    t >= start && end.is_none_or(|end| t <= end)
 }
 
 /// A foot kept in place: ∫|y − y(0)| dt / T (vertical) and
@@ -206,7 +226,7 @@ fn default_min_load() -> f64 {
 impl LoadShareSpec {
     /// Whether the term samples the state at time `t` (s).
     fn active_at(&self, t: f64) -> bool {
-        t >= self.start_time && self.end_time.is_none_or(|end| t <= end)
+        in_window(t, self.start_time, self.end_time)
     }
 }
 
@@ -384,12 +404,7 @@ impl Measures {
                     r.name, r.min, r.max
                 )));
             }
-            if let Some(end) = r.end_time.filter(|&end| end < r.start_time) {
-                return Err(ObjectiveError(format!(
-                    "range `{}`: end_time {end} s is before start_time {} s",
-                    r.name, r.start_time
-                )));
-            }
+            check_window("range", &r.name, r.start_time, r.end_time)?;
             let dofs = r
                 .dofs
                 .iter()
@@ -469,12 +484,7 @@ impl Measures {
                     ls.name, ls.of, ls.group
                 )));
             }
-            if let Some(end) = ls.end_time.filter(|&end| end < ls.start_time) {
-                return Err(ObjectiveError(format!(
-                    "load_share `{}`: end_time {end} s is before start_time {} s",
-                    ls.name, ls.start_time
-                )));
-            }
+            check_window("load_share", &ls.name, ls.start_time, ls.end_time)?;
             shares.push(LoadShare {
                 group: group(&ls.name, &ls.group)?,
                 of: ls
