@@ -451,16 +451,9 @@ impl Measures {
             .as_ref()
             .map(|sl| {
                 Ok(SeatLoad {
-                    group: model
-                        .contact_groups
-                        .iter()
-                        .position(|g| *g == sl.group)
-                        .ok_or_else(|| {
-                            ObjectiveError(format!(
-                                "seat_load: unknown contact group `{}`",
-                                sl.group
-                            ))
-                        })?,
+                    group: model.contact_group_index(&sl.group).ok_or_else(|| {
+                        ObjectiveError(format!("seat_load: unknown contact group `{}`", sl.group))
+                    })?,
                     body_weight: model.weight(),
                     sum: 0.0,
                     last: 0.0,
@@ -468,13 +461,9 @@ impl Measures {
             })
             .transpose()?;
         let group = |term: &str, g: &str| {
-            model
-                .contact_groups
-                .iter()
-                .position(|n| n == g)
-                .ok_or_else(|| {
-                    ObjectiveError(format!("load_share `{term}`: unknown contact group `{g}`"))
-                })
+            model.contact_group_index(g).ok_or_else(|| {
+                ObjectiveError(format!("load_share `{term}`: unknown contact group `{g}`"))
+            })
         };
         let mut shares = Vec::new();
         for ls in &spec.load_share {

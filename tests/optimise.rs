@@ -900,7 +900,7 @@ fn the_seat_load_term_is_the_mean_load_left_on_the_chair() {
         start_time: 0.5,
         weight: 1.0,
     });
-    let seat = m.contact_groups.iter().position(|g| g == "seat").unwrap();
+    let seat = m.contact_group_index("seat").unwrap();
     let run = |until: f64| {
         let mut measures = Measures::new(&o, &m).unwrap();
         let mut s = SimState::new(&m);
@@ -953,7 +953,7 @@ fn prosthetic_share(start_time: f64, end_time: Option<f64>) -> LoadShareSpec {
 #[test]
 fn the_load_share_term_charges_the_share_above_its_maximum() {
     let m = common::model("scenarios/models/baseline.ron");
-    let group = |g: &str| m.contact_groups.iter().position(|n| n == g).unwrap();
+    let group = |g: &str| m.contact_group_index(g).unwrap();
     let (left, right) = (group("foot_l"), group("foot_r"));
     let run = |share: LoadShareSpec| {
         let mut o = objective();

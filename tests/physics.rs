@@ -162,7 +162,7 @@ fn seated_model_at_minimum_excitation_stays_seated() {
         "vertical contact force {mean} N vs weight {} N",
         m.weight()
     );
-    let seat = m.contact_groups.iter().position(|g| g == "seat").unwrap();
+    let seat = m.contact_group_index("seat").unwrap();
     assert!(
         sim.state().contacts[seat].force.y > 0.3 * m.weight(),
         "the chair carries the body"
@@ -180,7 +180,7 @@ fn strong_knee_and_hip_extensors_lift_the_pelvis_off_the_chair() {
             c.excitation[i] = 1.0;
         }
     }
-    let seat = m.contact_groups.iter().position(|g| g == "seat").unwrap();
+    let seat = m.contact_group_index("seat").unwrap();
     let ty = m.dof_index("pelvis_ty").unwrap();
     let mut seat_off = None;
     let mut highest = q0[ty];

@@ -274,6 +274,11 @@ impl Model {
         self.bodies.iter().position(|b| b.name == name)
     }
 
+    /// Index of the contact group with this name (into [`Model::contact_groups`]).
+    pub fn contact_group_index(&self, name: &str) -> Option<usize> {
+        self.contact_groups.iter().position(|g| g == name)
+    }
+
     /// Initial DoF values (rad or m).
     pub fn initial_coordinates(&self) -> Vec<f64> {
         self.dofs.iter().map(|d| d.initial).collect()
