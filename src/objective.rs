@@ -346,6 +346,11 @@ struct Foot {
 #[error("objective: {0}")]
 pub struct ObjectiveError(pub String);
 
+/// The mean of a term's per-sample penalties (0 for a term that took no sample).
+fn sample_mean(sum: f64, samples: f64) -> f64 {
+    if samples > 0.0 { sum / samples } else { 0.0 }
+}
+
 fn range_penalty(e: f64, absolute: f64, squared: f64) -> f64 {
     absolute * e.abs() + squared * e * e
 }
@@ -636,9 +641,12 @@ impl Measures {
             self.trunk / duration,
             s.energy.trunk_torque_weight,
         );
+        // A windowed term's sum over the most samples its window can hold.
+        let window_mean = |sum: f64, start: f64, end: Option<f64>| {
+            sum / samples_between(start, end.unwrap_or(duration))
+        };
         for r in &self.ranges {
-            let end = r.spec.end_time.unwrap_or(duration);
-            let mean = r.sum / samples_between(r.spec.start_time, end);
+            let mean = window_mean(r.sum, r.spec.start_time, r.spec.end_time);
             let value = if mean < r.spec.threshold { 0.0 } else { mean };
             f(format_args!("{}", r.spec.name), value, r.spec.weight);
         }
@@ -659,8 +667,7 @@ impl Measures {
             f(format_args!("seat_load"), seat.sum / window, spec.weight);
         }
         for (ls, spec) in self.shares.iter().zip(&s.load_share) {
-            let end = spec.end_time.unwrap_or(duration);
-            let value = ls.sum / samples_between(spec.start_time, end);
+            let value = window_mean(ls.sum, spec.start_time, spec.end_time);
             f(format_args!("{}", spec.name), value, spec.weight);
         }
         f(format_args!("fall"), 0.0, s.fall_weight);
@@ -752,11 +759,7 @@ impl Measures {
             s.energy.trunk_torque_weight,
         );
         for r in &self.ranges {
-            let mean = if r.samples > 0.0 {
-                r.sum / r.samples
-            } else {
-                0.0
-            };
+            let mean = sample_mean(r.sum, r.samples);
             let value = if mean < r.spec.threshold { 0.0 } else { mean };
             push(&r.spec.name, value, r.spec.weight);
         }
@@ -782,12 +785,7 @@ impl Measures {
             );
         }
         for (ls, spec) in self.shares.iter().zip(&s.load_share) {
-            let value = if ls.samples > 0.0 {
-                ls.sum / ls.samples
-            } else {
-                0.0
-            };
-            push(&spec.name, value, spec.weight);
+            push(&spec.name, sample_mean(ls.sum, ls.samples), spec.weight);
         }
         push(
             "fall",
