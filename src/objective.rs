@@ -107,6 +107,12 @@ fn check_window(
     }
 }
 
+/// The length (s) of a centre-of-mass-over-feet term's window within the simulated duration (at
+/// least one step, `dt`, so that an empty window divides by something).
+fn com_window(spec: &ComOverFeetSpec, duration: f64, dt: f64) -> f64 {
+    (spec.end_time.unwrap_or(duration).min(duration) - spec.start_time).max(dt)
+}
+
 /// Whether `t` lies in the window [`start`, `end`] (s) of a term; no end is open-ended.
 fn in_window(t: f64, start: f64, end: Option<f64>) -> bool {
     t >= start && end.is_none_or(|end| t <= end)
@@ -190,6 +196,39 @@ pub struct ObjectiveSpec {
     /// ankle muscles can move the centre of pressure, carries enough weight to balance.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub load_share: Vec<LoadShareSpec>,
+    /// Limits on where the whole-body centre of mass may be, fore-aft, relative to the feet (a
+    /// search aid, not a thesis term): a body standing still has its centre of mass over its
+    /// feet, and one whose centre of mass stays behind the heels after the rise is falling back,
+    /// however slowly. Graded where the fall term only counts the time lost.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub com_over_feet: Vec<ComOverFeetSpec>,
+}
+
+/// A centre-of-mass-over-feet term: per sample, e = the fore-aft (x) distance (m) of the
+/// whole-body centre of mass outside [r + `min`, r + `max`], where r is the mean x of the origins
+/// of `bodies` (the feet: `calcn_r`, `calcn_l`). The value is ∫e dt over
+/// [`start_time`, `end_time`] divided by the window's length; after an early end (fall, give-up)
+/// the rest of the window counts at the last sample's e, so that falling sooner cannot escape
+/// the term.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComOverFeetSpec {
+    /// Term name in the breakdown.
+    pub name: String,
+    /// Bodies whose mean origin x is the reference (the feet).
+    pub bodies: Vec<String>,
+    /// Least x of the centre of mass ahead of the reference that is not charged (m).
+    pub min: f64,
+    /// Largest x of the centre of mass ahead of the reference that is not charged (m).
+    pub max: f64,
+    /// Weight (per m of mean distance outside the band).
+    pub weight: f64,
+    /// Active from this time (s).
+    #[serde(default)]
+    pub start_time: f64,
+    /// Active until this time (s); none (the default) is to the end of the simulation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_time: Option<f64>,
 }
 
 /// A load-share term: per sample, e = max(0, F_group / ΣF_of − `max`) with F the vertical forces
@@ -296,6 +335,7 @@ pub struct Measures {
     feet: Vec<Foot>,
     seat: Option<SeatLoad>,
     shares: Vec<LoadShare>,
+    com_terms: Vec<ComOverFeet>,
     muscle_mass: Vec<f64>,
     body_mass: f64,
     task_sum: f64,
@@ -326,6 +366,17 @@ struct LoadShare {
     min_load: f64,
     sum: f64,
     samples: f64,
+}
+
+/// A resolved centre-of-mass-over-feet term and its accumulators.
+#[derive(Debug, Clone)]
+struct ComOverFeet {
+    bodies: Vec<usize>,
+    /// ∫e dt (m·s) over the samples so far.
+    integral: f64,
+    /// The last step's e (m), taken in the window or not: what the rest of the window counts
+    /// at after an early end.
+    last: f64,
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -491,6 +542,38 @@ impl Measures {
                 samples: 0.0,
             });
         }
+        let mut com_terms = Vec::new();
+        for c in &spec.com_over_feet {
+            if c.min > c.max {
+                return Err(ObjectiveError(format!(
+                    "com_over_feet `{}`: min {} > max {}",
+                    c.name, c.min, c.max
+                )));
+            }
+            if c.bodies.is_empty() {
+                return Err(ObjectiveError(format!(
+                    "com_over_feet `{}`: no bodies to measure from",
+                    c.name
+                )));
+            }
+            check_window("com_over_feet", &c.name, c.start_time, c.end_time)?;
+            com_terms.push(ComOverFeet {
+                bodies: c
+                    .bodies
+                    .iter()
+                    .map(|b| {
+                        model.body_index(b).ok_or_else(|| {
+                            ObjectiveError(format!(
+                                "com_over_feet `{}`: unknown body `{b}`",
+                                c.name
+                            ))
+                        })
+                    })
+                    .collect::<Result<_, _>>()?,
+                integral: 0.0,
+                last: 0.0,
+            });
+        }
         let md = &model.muscle_dynamics;
         let muscle_mass = model
             .muscles
@@ -508,6 +591,7 @@ impl Measures {
             feet,
             seat,
             shares,
+            com_terms,
             muscle_mass,
             body_mass: model.total_mass(),
             task_sum: 0.0,
@@ -586,6 +670,19 @@ impl Measures {
                 ls.sum += (load(ls.group) / whole - spec.max).max(0.0);
             }
             ls.samples += 1.0;
+        }
+        for (c, spec) in self.com_terms.iter_mut().zip(&self.spec.com_over_feet) {
+            let reference = c
+                .bodies
+                .iter()
+                .map(|&b| state.body_poses[b].translation.x)
+                .sum::<f64>()
+                / c.bodies.len() as f64;
+            let ahead = state.com.x - reference;
+            c.last = (spec.min - ahead).max(0.0) + (ahead - spec.max).max(0.0);
+            if in_window(t, spec.start_time, spec.end_time) {
+                c.integral += c.last * dt;
+            }
         }
         for f in &mut self.feet {
             let p = state.body_poses[f.body].translation.vector;
@@ -669,6 +766,14 @@ impl Measures {
         for (ls, spec) in self.shares.iter().zip(&s.load_share) {
             let value = window_mean(ls.sum, spec.start_time, spec.end_time);
             f(format_args!("{}", spec.name), value, spec.weight);
+        }
+        for (c, spec) in self.com_terms.iter().zip(&s.com_over_feet) {
+            let window = com_window(spec, duration, dt);
+            f(
+                format_args!("{}", spec.name),
+                c.integral / window,
+                spec.weight,
+            );
         }
         f(format_args!("fall"), 0.0, s.fall_weight);
     }
@@ -786,6 +891,15 @@ impl Measures {
         }
         for (ls, spec) in self.shares.iter().zip(&s.load_share) {
             push(&spec.name, sample_mean(ls.sum, ls.samples), spec.weight);
+        }
+        for (c, spec) in self.com_terms.iter().zip(&s.com_over_feet) {
+            let end = spec.end_time.unwrap_or(duration).min(duration);
+            let lost = (end - self.time.max(spec.start_time)).max(0.0);
+            push(
+                &spec.name,
+                (c.integral + c.last * lost) / com_window(spec, duration, dt),
+                spec.weight,
+            );
         }
         push(
             "fall",

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use sts_opt::evaluate::Evaluator;
-use sts_opt::objective::{LoadShareSpec, Measures, ObjectiveSpec};
+use sts_opt::objective::{ComOverFeetSpec, LoadShareSpec, Measures, ObjectiveSpec};
 use sts_opt::optim::cmaes::Covariance;
 use sts_opt::optim::run::{
     Outcome, Reporter, RunError, create_run_dir, drive, initial_checkpoint, read_checkpoint,
@@ -934,6 +934,98 @@ fn the_seat_load_term_is_the_mean_load_left_on_the_chair() {
         )
         .is_err()
     );
+}
+
+/// A centre-of-mass-over-feet term: the centre of mass kept 0-0.15 m ahead of the mean of both
+/// calcanei from `start_time` s.
+fn com_over_feet(start_time: f64, end_time: Option<f64>) -> ComOverFeetSpec {
+    ComOverFeetSpec {
+        name: "com_over_feet".into(),
+        bodies: vec!["calcn_r".into(), "calcn_l".into()],
+        min: 0.0,
+        max: 0.15,
+        weight: 100.0,
+        start_time,
+        end_time,
+    }
+}
+
+#[test]
+fn the_com_over_feet_term_charges_the_distance_outside_its_band() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let body = |b: &str| m.body_index(b).unwrap();
+    let (right, left) = (body("calcn_r"), body("calcn_l"));
+    // Feet at x = 0.30 and 0.40 (reference 0.35); the centre of mass at 0.25 (0.10 behind the
+    // band) until 1 s, at 0.40 (inside) to 1.5 s, then at 0.60 (0.10 ahead of it). `end` stops
+    // the simulation early (a fall) after that many seconds.
+    let run = |term: ComOverFeetSpec, end: f64| {
+        let mut o = objective();
+        o.com_over_feet = vec![term];
+        let mut measures = Measures::new(&o, &m).unwrap();
+        let mut s = SimState::new(&m);
+        s.body_poses[right].translation.x = 0.30;
+        s.body_poses[left].translation.x = 0.40;
+        let mut bounds = Vec::new();
+        for k in 1..=(end * 1000.0).round() as usize {
+            s.time = k as f64 * 1e-3;
+            s.com.x = if s.time <= 1.0 {
+                0.25
+            } else if s.time <= 1.5 {
+                0.40
+            } else {
+                0.60
+            };
+            measures.update(&m, &s, 1e-3);
+            bounds.push(measures.lower_bound());
+        }
+        let finished = if end < 2.0 {
+            sts_opt::objective::End::Fell("test".into())
+        } else {
+            sts_opt::objective::End::Complete
+        };
+        let score = measures.finish(finished);
+        assert!(bounds.iter().all(|&b| b <= score.total + 1e-12));
+        score
+    };
+    // 0.5-1 s: 0.10 m behind the band at every sample.
+    let v = term(&run(com_over_feet(0.5, Some(1.0)), 2.0), "com_over_feet");
+    assert!((v - 0.10).abs() < 1e-3, "{v}");
+    // 0-2 s: 0.10 m for half of the time, 0 for a quarter, 0.10 m ahead for a quarter.
+    let score = run(com_over_feet(0.0, None), 2.0);
+    let v = term(&score, "com_over_feet");
+    assert!((v - 0.075).abs() < 1e-3, "{v}");
+    let weighted = score.terms.iter().find(|t| t.name == "com_over_feet");
+    assert!((weighted.unwrap().weighted - 7.5).abs() < 0.1);
+    // Ended at 1.2 s, inside the band: the rest of a 1.1-2 s window counts at the last sample, 0.
+    let v = term(&run(com_over_feet(1.1, None), 1.2), "com_over_feet");
+    assert!(v.abs() < 1e-12, "{v}");
+    // Ended at 0.8 s, before its 1-2 s window, behind the band: the whole window counts at 0.10.
+    let v = term(&run(com_over_feet(1.0, None), 0.8), "com_over_feet");
+    assert!((v - 0.10).abs() < 1e-9, "{v}");
+    // Bad terms are refused with their name: an unknown body, no bodies, min above max, an end
+    // before the start.
+    let mut o = objective();
+    let mut bad = com_over_feet(0.0, None);
+    bad.bodies.push("hand".into());
+    o.com_over_feet = vec![bad];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(
+        e.contains("com_over_feet") && e.contains("unknown body `hand`"),
+        "{e}"
+    );
+    let mut bad = com_over_feet(0.0, None);
+    bad.bodies.clear();
+    o.com_over_feet = vec![bad];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(e.contains("no bodies"), "{e}");
+    let mut bad = com_over_feet(0.0, None);
+    bad.min = 0.2;
+    o.com_over_feet = vec![bad];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(e.contains("min 0.2 > max 0.15"), "{e}");
+    o.com_over_feet = vec![com_over_feet(1.0, Some(0.5))];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(e.contains("com_over_feet") && e.contains("end_time"), "{e}");
 }
 
 /// A load-share term on the left foot's share of both feet's load, 0.5 allowed, from `start` s.
