@@ -8,6 +8,7 @@
 
 use crate::model::{DofKind, Model};
 use crate::sim::SimState;
+use rapier3d_f64::na::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// Task: a DoF (pelvis height) must stay at or above `min` from `start_time` on.
@@ -206,7 +207,8 @@ pub struct ObjectiveSpec {
 
 /// A centre-of-mass-over-feet term: per sample, e = the fore-aft (x) distance (m) of the
 /// whole-body centre of mass outside [r + `min`, r + `max`], where r is the mean x of the origins
-/// of `bodies` (the feet: `calcn_r`, `calcn_l`). The value is ∫e dt over
+/// of `bodies` (the feet: `calcn_r`, `calcn_l`), plus, where `lateral` is set, its sideways (z)
+/// distance beyond `lateral` from their mean z. The value is ∫e dt over
 /// [`start_time`, `end_time`] divided by the window's length; after an early end (fall, give-up)
 /// the rest of the window counts at the last sample's e, so that falling sooner cannot escape
 /// the term.
@@ -221,6 +223,10 @@ pub struct ComOverFeetSpec {
     pub min: f64,
     /// Largest x of the centre of mass ahead of the reference that is not charged (m).
     pub max: f64,
+    /// Half-width (m) of the sideways band about the bodies' mean z that is not charged; none
+    /// (the default) charges fore-aft only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lateral: Option<f64>,
     /// Weight (per m of mean distance outside the band).
     pub weight: f64,
     /// Active from this time (s).
@@ -550,6 +556,12 @@ impl Measures {
                     c.name, c.min, c.max
                 )));
             }
+            if let Some(half) = c.lateral.filter(|&half| half < 0.0) {
+                return Err(ObjectiveError(format!(
+                    "com_over_feet `{}`: lateral half-width {half} is negative",
+                    c.name
+                )));
+            }
             if c.bodies.is_empty() {
                 return Err(ObjectiveError(format!(
                     "com_over_feet `{}`: no bodies to measure from",
@@ -675,11 +687,14 @@ impl Measures {
             let reference = c
                 .bodies
                 .iter()
-                .map(|&b| state.body_poses[b].translation.x)
-                .sum::<f64>()
+                .map(|&b| state.body_poses[b].translation.vector)
+                .sum::<Vector3<f64>>()
                 / c.bodies.len() as f64;
-            let ahead = state.com.x - reference;
-            c.last = (spec.min - ahead).max(0.0) + (ahead - spec.max).max(0.0);
+            let ahead = state.com.x - reference.x;
+            let sideways = spec.lateral.map_or(0.0, |half| {
+                ((state.com.z - reference.z).abs() - half).max(0.0)
+            });
+            c.last = (spec.min - ahead).max(0.0) + (ahead - spec.max).max(0.0) + sideways;
             if in_window(t, spec.start_time, spec.end_time) {
                 c.integral += c.last * dt;
             }

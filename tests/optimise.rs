@@ -944,6 +944,7 @@ fn com_over_feet(start_time: f64, end_time: Option<f64>) -> ComOverFeetSpec {
         bodies: vec!["calcn_r".into(), "calcn_l".into()],
         min: 0.0,
         max: 0.15,
+        lateral: None,
         weight: 100.0,
         start_time,
         end_time,
@@ -1002,8 +1003,31 @@ fn the_com_over_feet_term_charges_the_distance_outside_its_band() {
     // Ended at 0.8 s, before its 1-2 s window, behind the band: the whole window counts at 0.10.
     let v = term(&run(com_over_feet(1.0, None), 0.8), "com_over_feet");
     assert!((v - 0.10).abs() < 1e-9, "{v}");
-    // Bad terms are refused with their name: an unknown body, no bodies, min above max, an end
-    // before the start.
+    // With a sideways band of ±0.05 m about the feet's mean z (0) and the centre of mass 0.08 m
+    // to the side: 0.03 m more at every sample.
+    let mut sideways = com_over_feet(0.5, Some(1.0));
+    sideways.lateral = Some(0.05);
+    let mut o = objective();
+    o.com_over_feet = vec![sideways.clone()];
+    let mut measures = Measures::new(&o, &m).unwrap();
+    let mut s = SimState::new(&m);
+    s.body_poses[right].translation.x = 0.30;
+    s.body_poses[left].translation.x = 0.40;
+    s.body_poses[right].translation.z = 0.1;
+    s.body_poses[left].translation.z = -0.1;
+    for k in 1..=1000 {
+        s.time = k as f64 * 1e-3;
+        s.com.x = 0.25;
+        s.com.z = 0.08;
+        measures.update(&m, &s, 1e-3);
+    }
+    let v = term(
+        &measures.finish(sts_opt::objective::End::Complete),
+        "com_over_feet",
+    );
+    assert!((v - 0.13).abs() < 1e-3, "{v}");
+    // Bad terms are refused with their name: an unknown body, no bodies, min above max, a
+    // negative sideways band, an end before the start.
     let mut o = objective();
     let mut bad = com_over_feet(0.0, None);
     bad.bodies.push("hand".into());
@@ -1023,6 +1047,10 @@ fn the_com_over_feet_term_charges_the_distance_outside_its_band() {
     o.com_over_feet = vec![bad];
     let e = Measures::new(&o, &m).err().unwrap().to_string();
     assert!(e.contains("min 0.2 > max 0.15"), "{e}");
+    sideways.lateral = Some(-0.01);
+    o.com_over_feet = vec![sideways];
+    let e = Measures::new(&o, &m).err().unwrap().to_string();
+    assert!(e.contains("lateral half-width -0.01 is negative"), "{e}");
     o.com_over_feet = vec![com_over_feet(1.0, Some(0.5))];
     let e = Measures::new(&o, &m).err().unwrap().to_string();
     assert!(e.contains("com_over_feet") && e.contains("end_time"), "{e}");
