@@ -206,3 +206,100 @@ pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFi
     }
     Ok(fits)
 }
+
+/// Pelvis height (m) that counts as standing: the baseline criterion "pelvis at 0.88 m by 1.5 s".
+pub const STANDING_PELVIS_HEIGHT: f64 = 0.88;
+
+/// How long and how well a rise stands, read from a trajectory (right = intact side): the
+/// numbers that tell a balance from a slow fall, printed by `eval`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StandMeasures {
+    /// Pelvis height taken as standing (m).
+    pub height: f64,
+    /// First and last time the pelvis is at or above `height` (s); `None` if it never is.
+    pub standing: Option<(f64, f64)>,
+    /// Whether the pelvis is still at or above `height` in the last frame.
+    pub standing_at_end: bool,
+    /// Share of the summed vertical foot force carried by the intact (right) foot between the
+    /// first and last standing times (0–1; 0.5 is symmetric).
+    pub intact_share: Option<f64>,
+    /// Largest forward distance of the whole-body COM ahead of the intact calcaneus between the
+    /// first and last standing times (m, negative = behind the heel), and when (s).
+    pub com_ahead_of_intact_heel: Option<(f64, f64)>,
+    /// Pelvis tilt and list at the last frame (rad, OpenSim signs).
+    pub final_pelvis_tilt_list: (f64, f64),
+}
+
+/// Standing measures of a trajectory with columns `time`, `pelvis_ty`, `pelvis_tilt`,
+/// `pelvis_list`, `com_x`, `calcn_r_x`, `foot_r_force_y` and `foot_l_force_y`.
+pub fn stand_measures(t: &Table, height: f64) -> Result<StandMeasures, String> {
+    let time = column(t, "time")?;
+    let ty = column(t, "pelvis_ty")?;
+    let (com, heel) = (column(t, "com_x")?, column(t, "calcn_r_x")?);
+    let (right, left) = (column(t, "foot_r_force_y")?, column(t, "foot_l_force_y")?);
+    let (tilt, list) = (column(t, "pelvis_tilt")?, column(t, "pelvis_list")?);
+    let up: Vec<usize> = (0..time.len()).filter(|&i| ty[i] >= height).collect();
+    let (intact_share, com_ahead_of_intact_heel, standing) = match (up.first(), up.last()) {
+        (Some(&a), Some(&b)) => {
+            let (r, l): (f64, f64) = (a..=b)
+                .map(|i| (right[i], left[i]))
+                .fold((0.0, 0.0), |(sr, sl), (r, l)| (sr + r, sl + l));
+            let share = (r + l > 0.0).then(|| r / (r + l));
+            let ahead = (a..=b).map(|i| (com[i] - heel[i], time[i])).fold(
+                (f64::NEG_INFINITY, time[a]),
+                |m, v| if v.0 > m.0 { v } else { m },
+            );
+            (share, Some(ahead), Some((time[a], time[b])))
+        }
+        _ => (None, None, None),
+    };
+    Ok(StandMeasures {
+        height,
+        standing,
+        standing_at_end: ty.last().is_some_and(|&y| y >= height),
+        intact_share,
+        com_ahead_of_intact_heel,
+        final_pelvis_tilt_list: (
+            tilt.last().copied().unwrap_or(0.0),
+            list.last().copied().unwrap_or(0.0),
+        ),
+    })
+}
+
+/// The standing measures as the indented lines `eval` prints.
+pub fn stand_text(m: &StandMeasures) -> String {
+    let Some((from, to)) = m.standing else {
+        return format!(
+            "  never standing (pelvis below {} m throughout)\n",
+            m.height
+        );
+    };
+    let mut s = format!(
+        "  standing (pelvis >= {} m) from {from:.3} to {to:.3} s{}\n",
+        m.height,
+        if m.standing_at_end {
+            ", still standing at the end"
+        } else {
+            ", then down"
+        }
+    );
+    if let Some(share) = m.intact_share {
+        s += &format!(
+            "  intact foot carries {share:.3} of the vertical foot force over that time\n"
+        );
+    }
+    if let Some((ahead, at)) = m.com_ahead_of_intact_heel {
+        s += &format!(
+            "  COM at most {:.3} m {} the intact calcaneus (at {at:.3} s)\n",
+            ahead.abs(),
+            if ahead >= 0.0 { "ahead of" } else { "behind" }
+        );
+    }
+    let (tilt, list) = m.final_pelvis_tilt_list;
+    s += &format!(
+        "  pelvis at the end: tilt {:.1} deg, list {:.1} deg\n",
+        tilt.to_degrees(),
+        list.to_degrees()
+    );
+    s
+}

@@ -1127,6 +1127,12 @@ fn run(cli: Cli) -> Result<()> {
                 score.friction_reversals,
                 sts_opt::sim::REVERSAL_FORCE_THRESHOLD
             );
+            let stand = sts_opt::analysis::stand_measures(
+                &table,
+                sts_opt::analysis::STANDING_PELVIS_HEIGHT,
+            )
+            .map_err(|e| anyhow::anyhow!(e))?;
+            print!("{}", sts_opt::analysis::stand_text(&stand));
         }
         Command::Inspect { model, pose, json } => {
             let m = load(&model)?;

@@ -107,7 +107,9 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
         let angle = column(t, &format!("knee_angle_{s}"))?;
         knee_quasi_stiffness[k] = quasi_stiffness(&angle, &knee, &motion);
     }
-    let reached_088 = (0..time.len()).find(|&i| ty[i] >= 0.88).map(|i| time[i]);
+    let reached_088 = (0..time.len())
+        .find(|&i| ty[i] >= STANDING_PELVIS_HEIGHT)
+        .map(|i| time[i]);
     let last = window(&time, duration - 0.5, duration);
     let final_pelvis_height = mean(&ty, &last);
     let mut final_knee_flexion = [0.0; 2];
@@ -568,7 +570,7 @@ fn markdown(
         ),
         (
             "standing until the end (no fall, pelvis ≥ 0.88 m over the last 0.5 s)",
-            a.duration >= 5.0 - 1e-9 && a.final_pelvis_height >= 0.88,
+            a.duration >= 5.0 - 1e-9 && a.final_pelvis_height >= STANDING_PELVIS_HEIGHT,
         ),
         (
             "both feet on the ground at the end",

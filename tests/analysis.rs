@@ -222,3 +222,57 @@ fn passive_joint_stiffness_and_damping_are_recovered_from_the_recorded_torque() 
     assert!((fits[0].stiffness - k).abs() < 1e-9, "{fits:?}");
     assert!((fits[0].damping - c).abs() < 1e-9, "{fits:?}");
 }
+
+fn stand_table(pelvis: impl Fn(f64) -> f64) -> Table {
+    let labels = [
+        "time",
+        "pelvis_ty",
+        "pelvis_tilt",
+        "pelvis_list",
+        "com_x",
+        "calcn_r_x",
+        "foot_r_force_y",
+        "foot_l_force_y",
+    ];
+    let rows = times(300, 0.01)
+        .into_iter()
+        .map(|t| {
+            // The COM moves from 0.2 m to 0.5 m; the heel is at 0.4 m; the intact foot carries
+            // 600 N and the prosthetic foot 200 N.
+            vec![t, pelvis(t), 0.1, -0.05, 0.2 + 0.1 * t, 0.4, 600.0, 200.0]
+        })
+        .collect();
+    Table {
+        labels: labels.iter().map(|l| l.to_string()).collect(),
+        rows,
+    }
+}
+
+#[test]
+fn stand_measures_find_the_standing_interval_share_and_com() {
+    let t = stand_table(|t| if (1.5..=2.2).contains(&t) { 0.9 } else { 0.6 });
+    let m = stand_measures(&t, STANDING_PELVIS_HEIGHT).unwrap();
+    let (from, to) = m.standing.unwrap();
+    assert!(
+        (from - 1.5).abs() < 1e-9 && (to - 2.2).abs() < 1e-9,
+        "{from} {to}"
+    );
+    assert!(!m.standing_at_end);
+    assert!((m.intact_share.unwrap() - 0.75).abs() < 1e-12);
+    // Farthest forward while standing: at 2.2 s, 0.2 + 0.22 - 0.4 = 0.02 m ahead of the heel.
+    let (ahead, at) = m.com_ahead_of_intact_heel.unwrap();
+    assert!(
+        (ahead - 0.02).abs() < 1e-9 && (at - 2.2).abs() < 1e-9,
+        "{ahead} {at}"
+    );
+    assert_eq!(m.final_pelvis_tilt_list, (0.1, -0.05));
+    let text = stand_text(&m);
+    assert!(text.contains("from 1.500 to 2.200 s, then down"), "{text}");
+    assert!(text.contains("0.020 m ahead of"), "{text}");
+
+    let held = stand_measures(&stand_table(|t| 0.6 + 0.2 * t), 0.88).unwrap();
+    assert!(held.standing_at_end, "{held:?}");
+    let never = stand_measures(&stand_table(|_| 0.6), 0.88).unwrap();
+    assert_eq!((never.standing, never.intact_share), (None, None));
+    assert!(stand_text(&never).contains("never standing"));
+}
