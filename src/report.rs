@@ -24,6 +24,10 @@ pub struct Analysis {
     pub phase_ratio: Option<f64>,
     /// Time the pelvis first reaches 0.88 m (s).
     pub reached_088: Option<f64>,
+    /// How long and how well it stands: interval at 0.88 m, intact share, COM against the intact
+    /// heel (absent from analysis files written before it existed).
+    #[serde(default)]
+    pub stand: Option<StandMeasures>,
     /// Simulated time (s).
     pub duration: f64,
     /// Mean pelvis height over the last 0.5 s (m).
@@ -107,9 +111,8 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
         let angle = column(t, &format!("knee_angle_{s}"))?;
         knee_quasi_stiffness[k] = quasi_stiffness(&angle, &knee, &motion);
     }
-    let reached_088 = (0..time.len())
-        .find(|&i| ty[i] >= STANDING_PELVIS_HEIGHT)
-        .map(|i| time[i]);
+    let stand = stand_measures(t, STANDING_PELVIS_HEIGHT)?;
+    let reached_088 = stand.standing.map(|(from, _)| from);
     let last = window(&time, duration - 0.5, duration);
     let final_pelvis_height = mean(&ty, &last);
     let mut final_knee_flexion = [0.0; 2];
@@ -147,6 +150,7 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
         end,
         phase_ratio,
         reached_088,
+        stand: Some(stand),
         duration,
         final_pelvis_height,
         final_knee_flexion,
@@ -508,6 +512,24 @@ fn markdown(
     let _ = writeln!(s, "| simulated time | {:.3} s |", a.duration);
     let _ = writeln!(s, "| seat-off | {} |", opt(a.seat_off, "s"));
     let _ = writeln!(s, "| pelvis reaches 0.88 m | {} |", opt(a.reached_088, "s"));
+    if let Some(st) = &a.stand {
+        let _ = writeln!(
+            s,
+            "| pelvis last at or above 0.88 m | {}{} |",
+            opt(st.standing.map(|(_, to)| to), "s"),
+            if st.standing_at_end { " (the end)" } else { "" }
+        );
+        let _ = writeln!(
+            s,
+            "| intact foot's share of the vertical foot force while at or above 0.88 m | {} |",
+            st.intact_share.map_or("—".into(), |v| format!("{v:.3}"))
+        );
+        let _ = writeln!(
+            s,
+            "| COM ahead of the intact calcaneus, at most, while at or above 0.88 m | {} |",
+            opt(st.com_ahead_of_intact_heel.map(|(d, _)| d), "m")
+        );
+    }
     let _ = writeln!(
         s,
         "| end of motion (0.93 m held 0.25 s, + 0.25 s) | {} |",

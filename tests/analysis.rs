@@ -163,6 +163,22 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
         "{} vs {flexion}",
         a.final_knee_flexion[0]
     );
+    // The intact foot's share while standing, summed over first to last frame at 0.88 m.
+    let ty = t.series("pelvis_ty").unwrap();
+    let up: Vec<usize> = (0..time.len()).filter(|&i| ty[i] >= 0.88).collect();
+    let (a0, b0) = (up[0], *up.last().unwrap());
+    let (sr, sl) = (
+        r[a0..=b0].iter().sum::<f64>(),
+        l[a0..=b0].iter().sum::<f64>(),
+    );
+    assert!(
+        md.contains(&format!(
+            "| intact foot's share of the vertical foot force while at or above 0.88 m | {:.3} |",
+            sr / (sr + sl)
+        )),
+        "{md}"
+    );
+    assert_eq!(a.reached_088, Some(time[a0]));
     assert!(md.contains("Differences: "), "{md}");
     if a.end.is_none() {
         assert!(
