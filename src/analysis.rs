@@ -238,9 +238,10 @@ pub fn stand_measures(t: &Table, height: f64) -> Result<StandMeasures, String> {
     let (com, heel) = (column(t, "com_x")?, column(t, "calcn_r_x")?);
     let (right, left) = (column(t, "foot_r_force_y")?, column(t, "foot_l_force_y")?);
     let (tilt, list) = (column(t, "pelvis_tilt")?, column(t, "pelvis_list")?);
-    let up: Vec<usize> = (0..time.len()).filter(|&i| ty[i] >= height).collect();
-    let (intact_share, com_ahead_of_intact_heel, standing) = match (up.first(), up.last()) {
-        (Some(&a), Some(&b)) => {
+    let first = ty.iter().position(|&y| y >= height);
+    let last = ty.iter().rposition(|&y| y >= height);
+    let (intact_share, com_ahead_of_intact_heel, standing) = match (first, last) {
+        (Some(a), Some(b)) => {
             let (r, l): (f64, f64) = (a..=b)
                 .map(|i| (right[i], left[i]))
                 .fold((0.0, 0.0), |(sr, sl), (r, l)| (sr + r, sl + l));

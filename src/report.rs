@@ -515,18 +515,21 @@ fn markdown(
     if let Some(st) = &a.stand {
         let _ = writeln!(
             s,
-            "| pelvis last at or above 0.88 m | {}{} |",
+            "| pelvis last at or above {} m | {}{} |",
+            st.height,
             opt(st.standing.map(|(_, to)| to), "s"),
             if st.standing_at_end { " (the end)" } else { "" }
         );
         let _ = writeln!(
             s,
-            "| intact foot's share of the vertical foot force while at or above 0.88 m | {} |",
+            "| intact foot's share of the vertical foot force while at or above {} m | {} |",
+            st.height,
             st.intact_share.map_or("—".into(), |v| format!("{v:.3}"))
         );
         let _ = writeln!(
             s,
-            "| COM ahead of the intact calcaneus, at most, while at or above 0.88 m | {} |",
+            "| COM ahead of the intact calcaneus, at most, while at or above {} m | {} |",
+            st.height,
             opt(st.com_ahead_of_intact_heel.map(|(d, _)| d), "m")
         );
     }
