@@ -55,7 +55,7 @@ pub struct MuscleReflexLayout {
     pub kf: PhaseIndices,
 }
 
-/// A resolved vestibular reflex on a DoF angle (pelvis tilt).
+/// A resolved vestibular reflex on a DoF's value (pelvis tilt, or a pelvis translation).
 #[derive(Debug, Clone)]
 pub struct VestibularLayout {
     /// Target muscle index.
@@ -64,7 +64,7 @@ pub struct VestibularLayout {
     pub dof: usize,
     /// Delay in s.
     pub delay: f64,
-    /// P0 per phase (rad).
+    /// P0 per phase (rad, or m for a translation).
     pub p0: PhaseIndices,
     /// KP per phase.
     pub kp: PhaseIndices,

@@ -39,17 +39,19 @@ pub struct MuscleReflexSpec {
     pub kf: Option<ParamInit>,
 }
 
-/// A vestibular reflex on a DoF angle: u += KP·(P0 − q) + KV·(0 − q̇).
+/// A vestibular reflex on a DoF's value q: u += KP·(P0 − q) + KV·(0 − q̇). The DoF is a pelvis
+/// angle (`pelvis_tilt`, rad) in the thesis; a translation (`pelvis_tx`, `pelvis_tz`, m) serves as
+/// a stand-in for the centre of mass's place over the feet.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VestibularSpec {
     /// Target muscle.
     pub target: String,
-    /// Sensed DoF (`pelvis_tilt`).
+    /// Sensed DoF (`pelvis_tilt`, `pelvis_tz`).
     pub dof: String,
     /// Delay in s.
     pub delay: f64,
-    /// Target angle (rad).
+    /// Target value (rad for an angle, m for a translation).
     #[serde(rename = "P0")]
     pub p0: ParamInit,
     /// Position gain.
