@@ -3,7 +3,7 @@
 //!
 //! Data flows one way: model files → [`model`] → [`sim`] (rapier physics with [`muscle`] and
 //! [`contact`]) driven by a [`controller`]; [`output`] records and writes what the simulation
-//! produced; [`inspect`] and [`bench`] are read-only views for the command line.
+//! produced; [`inspect`] and [`bench`](mod@bench) are read-only views for the command line.
 
 pub mod analysis;
 pub mod bench;
