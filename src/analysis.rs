@@ -14,11 +14,21 @@ pub fn column(t: &Table, label: &str) -> Result<Vec<f64>, String> {
         .ok_or_else(|| format!("the trajectory has no column `{label}`"))
 }
 
-/// Seat-off: the first time the seat force falls to zero (≤ `threshold` N) after it carried load.
-pub fn seat_off(time: &[f64], seat_force: &[f64], threshold: f64) -> Option<f64> {
+/// Seat-off: the first time the seat force falls to zero (≤ `threshold` N) after it carried
+/// load and stays there for `hold` s (or to the end of the record), so that a bounce on the
+/// seat while the model settles (zero for a few frames, then loaded again) is not taken for
+/// leaving it.
+pub fn seat_off(time: &[f64], seat_force: &[f64], threshold: f64, hold: f64) -> Option<f64> {
     let loaded = seat_force.iter().position(|&f| f > threshold)?;
     (loaded..time.len())
-        .find(|&i| seat_force[i] <= threshold)
+        .find(|&i| {
+            seat_force[i] <= threshold
+                && time[i..]
+                    .iter()
+                    .zip(&seat_force[i..])
+                    .take_while(|&(&t, _)| t - time[i] <= hold + 1e-9)
+                    .all(|(_, &f)| f <= threshold)
+        })
         .map(|i| time[i])
 }
 

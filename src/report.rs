@@ -68,12 +68,15 @@ fn idx_all(n: usize) -> Vec<usize> {
     (0..n).collect()
 }
 
+/// How long (s) the seat force must stay zero for the model to have left the seat.
+pub const SEAT_OFF_HOLD: f64 = 0.1;
+
 /// Analyses a trajectory of `model` (right = sound side, left = prosthetic side).
 pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
     let time = column(t, "time")?;
     let seat = column(t, "seat_force_y")?;
     let ty = column(t, "pelvis_ty")?;
-    let seat_off = seat_off(&time, &seat, 1e-6);
+    let seat_off = seat_off(&time, &seat, 1e-6, SEAT_OFF_HOLD);
     let end = end_of_motion(&time, &ty, 0.93, 0.25);
     let phase_ratio = match (seat_off, end) {
         (Some(s), Some(e)) => Some(phase_ratio(time[0], s, e)),

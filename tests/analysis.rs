@@ -12,14 +12,36 @@ fn times(n: usize, dt: f64) -> Vec<f64> {
 }
 
 #[test]
-fn seat_off_is_where_the_seat_force_first_vanishes() {
+fn seat_off_is_where_the_seat_force_vanishes_for_good() {
     let t = times(200, 0.01);
     let f: Vec<f64> = t
         .iter()
         .map(|&t| if t < 0.47 { 700.0 - 1000.0 * t } else { 0.0 })
         .collect();
-    assert_eq!(seat_off(&t, &f, 1e-6), Some(t[47]));
-    assert_eq!(seat_off(&t, &vec![0.0; 200], 1e-6), None, "never loaded");
+    assert_eq!(seat_off(&t, &f, 1e-6, 0.1), Some(t[47]));
+    assert_eq!(
+        seat_off(&t, &vec![0.0; 200], 1e-6, 0.1),
+        None,
+        "never loaded"
+    );
+    // A bounce while settling (zero for 0.04 s at 0.03 s, then loaded again) is not seat-off.
+    let bounced: Vec<f64> = t
+        .iter()
+        .zip(&f)
+        .map(|(&t, &f)| if (0.03..0.07).contains(&t) { 0.0 } else { f })
+        .collect();
+    assert_eq!(seat_off(&t, &bounced, 1e-6, 0.1), Some(t[47]));
+    assert_eq!(
+        seat_off(&t, &bounced, 1e-6, 0.03),
+        Some(t[3]),
+        "a short hold takes it"
+    );
+    // Zero from 1.95 s to the end of the record (less than the hold) still counts.
+    let late: Vec<f64> = t
+        .iter()
+        .map(|&t| if t < 1.95 { 500.0 } else { 0.0 })
+        .collect();
+    assert_eq!(seat_off(&t, &late, 1e-6, 0.1), Some(t[195]));
 }
 
 #[test]
@@ -132,7 +154,11 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
     let seat = t.series("seat_force_y").unwrap();
     let first_loaded = seat.iter().position(|&f| f > 1e-6).unwrap();
     let so = (first_loaded..seat.len())
-        .find(|&i| seat[i] <= 1e-6)
+        .find(|&i| {
+            (i..seat.len())
+                .take_while(|&j| time[j] - time[i] <= sts_opt::report::SEAT_OFF_HOLD + 1e-9)
+                .all(|j| seat[j] <= 1e-6)
+        })
         .map(|i| time[i])
         .unwrap();
     assert_eq!(a.seat_off, Some(so));
