@@ -158,16 +158,19 @@ fn bad_parameter_definitions_are_refused() {
 
 #[test]
 fn a_scenario_naming_a_missing_muscle_is_an_error() {
-    let text = std::fs::read_to_string(common::path("scenarios/prosthesis.ron")).unwrap();
+    // The committed prosthesis result's scenario, resolved in full (the main scenario is a patch).
+    let text = std::fs::read_to_string(common::path("results/prosthesis/scenario.ron")).unwrap();
     let d = tmp("missing");
     let bad = text.replacen("target: \"hamstrings_l\"", "target: \"vasti_l\"", 1);
+    assert_ne!(
+        bad, text,
+        "the scenario has a hamstrings_l reflex to rename"
+    );
     std::fs::write(
         d.join("s.ron"),
         bad.replace(
-            "models/prosthesis.ron",
-            &common::path("scenarios/models/prosthesis.ron")
-                .display()
-                .to_string(),
+            "\"../../scenarios/",
+            &format!("\"{}/", common::path("scenarios").display()),
         ),
     )
     .unwrap();
