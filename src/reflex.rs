@@ -55,13 +55,30 @@ pub struct MuscleReflexLayout {
     pub kf: PhaseIndices,
 }
 
-/// A resolved vestibular reflex on a DoF's value (pelvis tilt, or a pelvis translation).
+/// What a vestibular reflex senses, with its rate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VestibularSource {
+    /// A DoF's value and speed (by DoF index; rad or m).
+    Dof(usize),
+    /// The whole-body centre of mass minus the midpoint of two bodies' centres of mass (the
+    /// calcanei), along world axis `axis` (0 = x fore-aft, 2 = z sideways), m and m/s: where the
+    /// body's weight is over the feet, which a pelvis angle or position does not tell.
+    ComOverFeet {
+        /// World axis index (0 = x, 1 = y, 2 = z).
+        axis: usize,
+        /// The two foot body indices.
+        feet: [usize; 2],
+    },
+}
+
+/// A resolved vestibular reflex on a DoF's value (pelvis tilt, or a pelvis translation) or on
+/// the centre of mass's place over the feet.
 #[derive(Debug, Clone)]
 pub struct VestibularLayout {
     /// Target muscle index.
     pub target: usize,
-    /// Sensed DoF index.
-    pub dof: usize,
+    /// What it senses.
+    pub source: VestibularSource,
     /// Delay in s.
     pub delay: f64,
     /// P0 per phase (rad, or m for a translation).
@@ -191,7 +208,7 @@ pub struct ReflexController {
     trunk: Vec<(usize, usize, usize, f64, [PdGains; MAX_PHASES])>,
     optimal_lengths: Vec<f64>,
     max_forces: Vec<f64>,
-    vestibular_dofs: Vec<usize>,
+    vestibular_sources: Vec<VestibularSource>,
     history: SensorHistory,
     sensors: Vec<f64>,
 }
@@ -217,17 +234,17 @@ impl ControllerLayout {
                 (r.target, r.source, r.delay, g)
             })
             .collect();
-        let mut vestibular_dofs: Vec<usize> = Vec::new();
+        let mut vestibular_sources: Vec<VestibularSource> = Vec::new();
         let vestibular = self
             .vestibular
             .iter()
             .map(|v| {
-                let slot = vestibular_dofs
+                let slot = vestibular_sources
                     .iter()
-                    .position(|&d| d == v.dof)
+                    .position(|&d| d == v.source)
                     .unwrap_or_else(|| {
-                        vestibular_dofs.push(v.dof);
-                        vestibular_dofs.len() - 1
+                        vestibular_sources.push(v.source);
+                        vestibular_sources.len() - 1
                     });
                 let g = std::array::from_fn(|p| PdGains {
                     p0: get(x, &v.p0, p),
@@ -249,7 +266,7 @@ impl ControllerLayout {
                 (t.actuator, t.body, t.axis, t.delay, g)
             })
             .collect::<Vec<_>>();
-        let channels = 3 * n + 2 * vestibular_dofs.len() + 2 * self.trunk.len();
+        let channels = 3 * n + 2 * vestibular_sources.len() + 2 * self.trunk.len();
         let max_delay = self
             .muscle_reflexes
             .iter()
@@ -275,7 +292,7 @@ impl ControllerLayout {
                 .iter()
                 .map(|m| m.max_isometric_force)
                 .collect(),
-            vestibular_dofs,
+            vestibular_sources,
             history: SensorHistory::new(channels, max_delay, model.time_step),
             sensors: vec![0.0; channels],
         }
@@ -312,9 +329,19 @@ impl ReflexController {
             self.sensors[3 * m + 2] = out.force / self.max_forces[m];
         }
         let mut k = 3 * n;
-        for &d in &self.vestibular_dofs {
-            self.sensors[k] = state.q[d];
-            self.sensors[k + 1] = state.qdot[d];
+        for &source in &self.vestibular_sources {
+            let (value, rate) = match source {
+                VestibularSource::Dof(d) => (state.q[d], state.qdot[d]),
+                VestibularSource::ComOverFeet { axis, feet: [a, b] } => {
+                    let poses = &state.body_poses;
+                    let mid = 0.5
+                        * (poses[a].translation.vector[axis] + poses[b].translation.vector[axis]);
+                    let mid_rate = 0.5 * (state.body_linvel[a][axis] + state.body_linvel[b][axis]);
+                    (state.com[axis] - mid, state.com_velocity[axis] - mid_rate)
+                }
+            };
+            self.sensors[k] = value;
+            self.sensors[k + 1] = rate;
             k += 2;
         }
         for t in &self.trunk {
@@ -348,7 +375,7 @@ impl Controller for ReflexController {
             excitations[target] += g.kp * (g.p0 - q) - g.kv * qd;
         }
         torques.fill(0.0);
-        let base = 3 * n + 2 * self.vestibular_dofs.len();
+        let base = 3 * n + 2 * self.vestibular_sources.len();
         for (k, &(actuator, _, _, delay, gains)) in self.trunk.iter().enumerate() {
             let g = gains[phase];
             let theta = h.delayed(base + 2 * k, delay);

@@ -9,6 +9,7 @@ use crate::optim::cmaes::Covariance;
 use crate::params::{ParamInit, ParameterSpace};
 use crate::reflex::{
     ControllerLayout, MAX_PHASES, MuscleReflexLayout, PhaseIndices, TrunkLayout, VestibularLayout,
+    VestibularSource,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -41,13 +42,14 @@ pub struct MuscleReflexSpec {
 
 /// A vestibular reflex on a DoF's value q: u += KP·(P0 − q) + KV·(0 − q̇). The DoF is a pelvis
 /// angle (`pelvis_tilt`, rad) in the thesis; a translation (`pelvis_tx`, `pelvis_tz`, m) serves as
-/// a stand-in for the centre of mass's place over the feet.
+/// a stand-in for the centre of mass's place over the feet, and `com_feet_x` / `com_feet_z` (m)
+/// sense that place itself: the centre of mass minus the calcanei's midpoint, fore-aft / sideways.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VestibularSpec {
     /// Target muscle.
     pub target: String,
-    /// Sensed DoF (`pelvis_tilt`, `pelvis_tz`).
+    /// Sensed DoF (`pelvis_tilt`, `pelvis_tz`), or `com_feet_x` / `com_feet_z`.
     pub dof: String,
     /// Delay in s.
     pub delay: f64,
@@ -814,6 +816,19 @@ fn strip_side(name: &str) -> &str {
         .unwrap_or(name)
 }
 
+/// What a vestibular reflex's `dof` names: a model DoF, or `com_feet_x` / `com_feet_z`, the
+/// centre of mass fore-aft / sideways of the calcanei's midpoint (m; the model needs bodies
+/// `calcn_r` and `calcn_l`). `None` if it is neither.
+fn vestibular_source(model: &Model, name: &str) -> Option<VestibularSource> {
+    let axis = match name {
+        "com_feet_x" => 0,
+        "com_feet_z" => 2,
+        _ => return model.dof_index(name).map(VestibularSource::Dof),
+    };
+    let feet = [model.body_index("calcn_r")?, model.body_index("calcn_l")?];
+    Some(VestibularSource::ComOverFeet { axis, feet })
+}
+
 /// Builds the parameter space and controller layout; errors name the offending text.
 fn build_parameters(
     spec: &ScenarioSpec,
@@ -920,16 +935,20 @@ fn build_parameters(
     let mut vestibular = Vec::new();
     for v in &c.vestibular {
         let target = muscle(&v.target)?;
-        let dof = model.dof_index(&v.dof).ok_or_else(|| {
+        let source = vestibular_source(model, &v.dof).ok_or_else(|| {
             (
                 format!("\"{}\"", v.dof),
-                format!("vestibular reflex: unknown DoF `{}`", v.dof),
+                format!(
+                    "vestibular reflex: unknown DoF `{}` (a model DoF, or `com_feet_x` / \
+                     `com_feet_z` on a model with calcn_r and calcn_l)",
+                    v.dof
+                ),
             )
         })?;
         let stem = format!("{}-{}", side(&v.target), v.dof);
         vestibular.push(VestibularLayout {
             target,
-            dof,
+            source,
             delay: v.delay,
             p0: per_phase(&mut space, &mut add, &stem, "P0", Some(v.p0))?,
             kp: per_phase(&mut space, &mut add, &stem, "KP", Some(v.kp))?,

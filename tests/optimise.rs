@@ -12,7 +12,7 @@ use sts_opt::optim::run::{
     Outcome, Reporter, RunError, create_run_dir, drive, initial_checkpoint, read_checkpoint,
 };
 use sts_opt::params::{ParFile, ParamError, ParamInit, ParameterSpace};
-use sts_opt::reflex::{ControllerLayout, MuscleReflexLayout, VestibularLayout};
+use sts_opt::reflex::{ControllerLayout, MuscleReflexLayout, VestibularLayout, VestibularSource};
 use sts_opt::scenario::{Scenario, fnv1a, load_scenario};
 use sts_opt::sim::{Controller, SimState};
 
@@ -579,7 +579,7 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
         muscle_reflexes: vec![],
         vestibular: vec![VestibularLayout {
             target: 0,
-            dof: tilt,
+            source: VestibularSource::Dof(tilt),
             delay: 0.045,
             p0: [Some(2), Some(2), None],
             kp: [Some(1), Some(1), None],
@@ -622,6 +622,83 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
         "u = KF·F = 2·0.5, got {}",
         at(&r, 0.1)
     );
+}
+
+#[test]
+fn a_vestibular_reflex_may_sense_the_com_over_the_feet() {
+    let s = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &["controller.vestibular.0.dof=\"com_feet_z\"".to_string()],
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(s.spec.controller.vestibular[0].target, "psoas_r");
+    assert!(
+        s.params.index("phase1.psoas-com_feet_z.KP").is_some(),
+        "named after the sensed quantity (symmetric: no side)"
+    );
+    assert!(matches!(
+        s.layout.vestibular[0].source,
+        VestibularSource::ComOverFeet { axis: 2, .. }
+    ));
+    let e = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &["controller.vestibular.0.dof=\"com_feet_y\"".to_string()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("unknown DoF `com_feet_y`") && e.contains("com_feet_z"),
+        "{e}"
+    );
+}
+
+/// The centre-of-mass sensor reads the COM minus the calcanei's midpoint along its axis, and its
+/// rate the same difference of velocities, after the reflex's delay.
+#[test]
+fn the_com_over_feet_sensor_reads_the_com_against_the_feet_midpoint() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let n = m.muscles.len();
+    let feet = [
+        m.body_index("calcn_r").unwrap(),
+        m.body_index("calcn_l").unwrap(),
+    ];
+    // x: [transition, KP, P0, KV]
+    let x = [10.0, 2.0, 0.01, 0.5];
+    let layout = ControllerLayout {
+        transition: 0,
+        standing_transition: None,
+        length_offset: 1.0,
+        c0: vec![[None; 3]; n],
+        muscle_reflexes: vec![],
+        vestibular: vec![VestibularLayout {
+            target: 0,
+            source: VestibularSource::ComOverFeet { axis: 2, feet },
+            delay: 0.04,
+            p0: [Some(2), Some(2), None],
+            kp: [Some(1), Some(1), None],
+            kv: [Some(3), Some(3), None],
+        }],
+        trunk: vec![],
+    };
+    let r = response(&layout, &x, 0.05, |s| {
+        s.com = nalgebra::Vector3::new(0.5, 0.9, 0.3);
+        s.com_velocity = nalgebra::Vector3::new(1.0, 1.0, 0.2);
+        s.body_poses[feet[0]].translation.vector.z = 0.2;
+        s.body_poses[feet[1]].translation.vector.z = -0.1;
+        s.body_poses[feet[1]].translation.vector.x = 7.0;
+        s.body_linvel[feet[0]].z = 0.1;
+        s.body_linvel[feet[1]].z = 0.1;
+    });
+    // Before the step: COM and feet at 0, u = KP·P0 = 0.02.
+    assert!((at(&r, 0.05) - 0.02).abs() < 1e-12, "{}", at(&r, 0.05));
+    assert!(
+        (first_change(&r) - 0.09).abs() < 1e-9,
+        "seen at {}",
+        first_change(&r)
+    );
+    // After: z = 0.3 − (0.2 − 0.1)/2 = 0.25, ż = 0.2 − 0.1 = 0.1 (x is not read);
+    // u = 2·(0.01 − 0.25) − 0.5·0.1 = −0.53.
+    assert!((at(&r, 0.15) + 0.53).abs() < 1e-12, "{}", at(&r, 0.15));
 }
 
 #[test]
