@@ -564,14 +564,10 @@ fn first_change(r: &[(f64, f64)]) -> f64 {
         .expect("output changed")
 }
 
-#[test]
-fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
-    let m = common::model("scenarios/models/baseline.ron");
-    let n = m.muscles.len();
-    let tilt = m.dof_index("pelvis_tilt").unwrap();
-    // x: [transition, KP, P0, KV, KF]
-    let x = [10.0, 1.0, 0.0, 0.0, 2.0];
-    let vest = ControllerLayout {
+/// A two-phase controller of `n` muscles with one vestibular reflex on muscle 0 sensing
+/// `source` after `delay` s; parameters x = [transition, KP, P0, KV, ...].
+fn one_vestibular_reflex(n: usize, source: VestibularSource, delay: f64) -> ControllerLayout {
+    ControllerLayout {
         transition: 0,
         standing_transition: None,
         length_offset: 1.0,
@@ -579,14 +575,24 @@ fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
         muscle_reflexes: vec![],
         vestibular: vec![VestibularLayout {
             target: 0,
-            source: VestibularSource::Dof(tilt),
-            delay: 0.045,
+            source,
+            delay,
             p0: [Some(2), Some(2), None],
             kp: [Some(1), Some(1), None],
             kv: [Some(3), Some(3), None],
         }],
         trunk: vec![],
-    };
+    }
+}
+
+#[test]
+fn a_sensor_step_reaches_the_output_exactly_after_its_delay() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let n = m.muscles.len();
+    let tilt = m.dof_index("pelvis_tilt").unwrap();
+    // x: [transition, KP, P0, KV, KF]
+    let x = [10.0, 1.0, 0.0, 0.0, 2.0];
+    let vest = one_vestibular_reflex(n, VestibularSource::Dof(tilt), 0.045);
     let r = response(&vest, &x, 0.050, |s| s.q[tilt] = 0.3);
     assert!(
         (first_change(&r) - 0.095).abs() < 1e-9,
@@ -664,22 +670,7 @@ fn the_com_over_feet_sensor_reads_the_com_against_the_feet_midpoint() {
     ];
     // x: [transition, KP, P0, KV]
     let x = [10.0, 2.0, 0.01, 0.5];
-    let layout = ControllerLayout {
-        transition: 0,
-        standing_transition: None,
-        length_offset: 1.0,
-        c0: vec![[None; 3]; n],
-        muscle_reflexes: vec![],
-        vestibular: vec![VestibularLayout {
-            target: 0,
-            source: VestibularSource::ComOverFeet { axis: 2, feet },
-            delay: 0.04,
-            p0: [Some(2), Some(2), None],
-            kp: [Some(1), Some(1), None],
-            kv: [Some(3), Some(3), None],
-        }],
-        trunk: vec![],
-    };
+    let layout = one_vestibular_reflex(n, VestibularSource::ComOverFeet { axis: 2, feet }, 0.04);
     let r = response(&layout, &x, 0.05, |s| {
         s.com = nalgebra::Vector3::new(0.5, 0.9, 0.3);
         s.com_velocity = nalgebra::Vector3::new(1.0, 1.0, 0.2);
