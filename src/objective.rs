@@ -8,7 +8,6 @@
 
 use crate::model::{DofKind, Model};
 use crate::sim::SimState;
-use rapier3d_f64::na::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// Task: a DoF (pelvis height) must stay at or above `min` from `start_time` on.
@@ -684,16 +683,11 @@ impl Measures {
             ls.samples += 1.0;
         }
         for (c, spec) in self.com_terms.iter_mut().zip(&self.spec.com_over_feet) {
-            let reference = c
-                .bodies
-                .iter()
-                .map(|&b| state.body_poses[b].translation.vector)
-                .sum::<Vector3<f64>>()
-                / c.bodies.len() as f64;
-            let ahead = state.com.x - reference.x;
-            let sideways = spec.lateral.map_or(0.0, |half| {
-                ((state.com.z - reference.z).abs() - half).max(0.0)
-            });
+            let (offset, _) = state.com_relative_to(&c.bodies);
+            let ahead = offset.x;
+            let sideways = spec
+                .lateral
+                .map_or(0.0, |half| (offset.z.abs() - half).max(0.0));
             c.last = (spec.min - ahead).max(0.0) + (ahead - spec.max).max(0.0) + sideways;
             if in_window(t, spec.start_time, spec.end_time) {
                 c.integral += c.last * dt;

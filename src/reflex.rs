@@ -332,12 +332,9 @@ impl ReflexController {
         for &source in &self.vestibular_sources {
             let (value, rate) = match source {
                 VestibularSource::Dof(d) => (state.q[d], state.qdot[d]),
-                VestibularSource::ComOverFeet { axis, feet: [a, b] } => {
-                    let poses = &state.body_poses;
-                    let mid = 0.5
-                        * (poses[a].translation.vector[axis] + poses[b].translation.vector[axis]);
-                    let mid_rate = 0.5 * (state.body_linvel[a][axis] + state.body_linvel[b][axis]);
-                    (state.com[axis] - mid, state.com_velocity[axis] - mid_rate)
+                VestibularSource::ComOverFeet { axis, feet } => {
+                    let (offset, rate) = state.com_relative_to(&feet);
+                    (offset[axis], rate[axis])
                 }
             };
             self.sensors[k] = value;

@@ -89,6 +89,24 @@ impl SimState {
             passive_torques: vec![0.0; model.passive_joints.len()],
         }
     }
+
+    /// The whole-body centre of mass relative to the mean centre of mass of `bodies` (the feet,
+    /// say), and the same difference of velocities (m, m/s; world axes): where the body's weight
+    /// is over its base of support. `bodies` must not be empty.
+    pub fn com_relative_to(&self, bodies: &[usize]) -> (Vector3<f64>, Vector3<f64>) {
+        let n = bodies.len() as f64;
+        let position = bodies
+            .iter()
+            .map(|&b| self.body_poses[b].translation.vector)
+            .sum::<Vector3<f64>>()
+            / n;
+        let velocity = bodies
+            .iter()
+            .map(|&b| self.body_linvel[b])
+            .sum::<Vector3<f64>>()
+            / n;
+        (self.com - position, self.com_velocity - velocity)
+    }
 }
 
 /// Why a simulation cannot continue.
