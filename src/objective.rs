@@ -205,7 +205,7 @@ pub struct ObjectiveSpec {
 }
 
 /// A centre-of-mass-over-feet term: per sample, e = the fore-aft (x) distance (m) of the
-/// whole-body centre of mass outside [r + `min`, r + `max`], where r is the mean x of the origins
+/// whole-body centre of mass outside [r + `min`, r + `max`], where r is the mean x of the centres of mass
 /// of `bodies` (the feet: `calcn_r`, `calcn_l`), plus, where `lateral` is set, its sideways (z)
 /// distance beyond `lateral` from their mean z. The value is ∫e dt over
 /// [`start_time`, `end_time`] divided by the window's length; after an early end (fall, give-up)
@@ -216,7 +216,7 @@ pub struct ObjectiveSpec {
 pub struct ComOverFeetSpec {
     /// Term name in the breakdown.
     pub name: String,
-    /// Bodies whose mean origin x is the reference (the feet).
+    /// Bodies whose mean centre-of-mass x is the reference (the feet).
     pub bodies: Vec<String>,
     /// Least x of the centre of mass ahead of the reference that is not charged (m).
     pub min: f64,
