@@ -205,9 +205,9 @@ pub struct ObjectiveSpec {
 }
 
 /// A centre-of-mass-over-feet term: per sample, e = the fore-aft (x) distance (m) of the
-/// whole-body centre of mass outside [r + `min`, r + `max`], where r is the mean x of the centres of mass
-/// of `bodies` (the feet: `calcn_r`, `calcn_l`), plus, where `lateral` is set, its sideways (z)
-/// distance beyond `lateral` from their mean z. The value is ∫e dt over
+/// whole-body centre of mass outside [r + `min`, r + `max`], where r is the mean x of the
+/// centres of mass of `bodies` (the feet: `calcn_r`, `calcn_l`), plus, where `lateral` is set,
+/// its sideways (z) distance beyond `lateral` from their mean z. The value is ∫e dt over
 /// [`start_time`, `end_time`] divided by the window's length; after an early end (fall, give-up)
 /// the rest of the window counts at the last sample's e, so that falling sooner cannot escape
 /// the term.
