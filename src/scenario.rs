@@ -247,7 +247,7 @@ pub struct ScenarioPatch {
     /// Base scenario file, relative to this file (itself a scenario or a patch).
     pub base: String,
     /// Settings replaced, by path: each value as written, read as an override's value is, so
-    /// that a bare variant name (`Diagonal`) keeps its name.
+    /// that a bare name (`Diagonal`, `com_feet_z`) keeps its text.
     #[serde(default)]
     pub set: std::collections::BTreeMap<String, Box<ron::value::RawValue>>,
     /// Items removed from lists, by the path of the list: each pattern removes every item whose
@@ -391,11 +391,11 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// An override's or a patch's value: RON in which a bare capitalised name in value position is
-/// an enum variant (`Diagonal`, `axis: X`, at any depth), read as its name, which RON's untyped
-/// value would otherwise drop.
+/// An override's or a patch's value: RON in which a bare name in value position is read as its
+/// text, which RON's untyped value would otherwise drop (to unit): an enum variant (`Diagonal`,
+/// `axis: X`, at any depth) or a name such as a sensor (`dof=com_feet_z`).
 fn override_value(raw: &str) -> Result<ron::Value, ron::error::SpannedError> {
-    ron_options().from_str(&quote_bare_variants(raw))
+    ron_options().from_str(&quote_bare_names(raw))
 }
 
 /// A `remove` pattern or an `append` item of a patch as a JSON tree, read as a setting's value.
@@ -411,10 +411,11 @@ fn raw_string_hashes(after: &[char]) -> Option<usize> {
     (after.get(hashes) == Some(&'"')).then_some(hashes)
 }
 
-/// `text` with every bare capitalised name that stands as a value quoted (`X` -> `"X"`): not
-/// `None` or `NaN`, not a name before `(` (`Some(1)`, a struct name) or a field name before
-/// `:`, and nothing inside strings or comments.
-fn quote_bare_variants(text: &str) -> String {
+/// `text` with every bare name that stands as a value quoted (`X` -> `"X"`, `com_feet_z` ->
+/// `"com_feet_z"`): not RON's own words (`None`, `NaN`, `inf`, `true`, `false`), not a number,
+/// not a name before `(` (`Some(1)`, a struct name), a field name before `:` or a raw
+/// identifier's `r#`, and nothing inside strings or comments.
+fn quote_bare_names(text: &str) -> String {
     let chars: Vec<char> = text.chars().collect();
     let mut out = String::with_capacity(text.len() + 8);
     let mut i = 0;
@@ -455,11 +456,10 @@ fn quote_bare_variants(text: &str) -> String {
             }
             let word: String = chars[start..i].iter().collect();
             let next = chars[i..].iter().find(|n| !n.is_whitespace());
-            let is_variant = c.is_uppercase()
-                && word != "None"
-                && word != "NaN"
-                && !matches!(next, Some('(' | ':'));
-            if is_variant {
+            let is_bare_name = (c.is_alphabetic() || c == '_')
+                && !matches!(word.as_str(), "None" | "NaN" | "inf" | "true" | "false")
+                && !matches!(next, Some('(' | ':' | '#'));
+            if is_bare_name {
                 out.push('"');
                 out.push_str(&word);
                 out.push('"');
@@ -1065,10 +1065,10 @@ impl Scenario {
 
 #[cfg(test)]
 mod tests {
-    use super::quote_bare_variants;
+    use super::quote_bare_names;
 
     #[test]
-    fn bare_variant_names_are_quoted_and_nothing_else() {
+    fn bare_names_are_quoted_and_nothing_else() {
         let cases = [
             ("Diagonal", r#""Diagonal""#),
             (
@@ -1079,9 +1079,14 @@ mod tests {
             ("\"q \\\" W\"", "\"q \\\" W\""),
             ("// C\nD /* E */", "// C\n\"D\" /* E */"),
             ("(r#type: X, x: 1e5)", r#"(r#type: "X", x: 1e5)"#),
+            ("com_feet_z", r#""com_feet_z""#),
+            (
+                "(dof: pelvis_tz, on: true, off: false, big: inf, h: 0x1f, w: -inf)",
+                r#"(dof: "pelvis_tz", on: true, off: false, big: inf, h: 0x1f, w: -inf)"#,
+            ),
         ];
         for (text, quoted) in cases {
-            assert_eq!(quote_bare_variants(text), quoted, "{text}");
+            assert_eq!(quote_bare_names(text), quoted, "{text}");
         }
     }
 }

@@ -218,6 +218,12 @@ fn overrides_change_settings_and_reject_unknown_keys() {
     )
     .unwrap_err();
     assert!(e.message.contains("invalid type: string \"1O\""), "{e}");
+    // A bare name is its text, as a variant's is: a sensor needs no quotes either.
+    let s = quick(
+        "scenarios/baseline.ron",
+        &["controller.vestibular.0.dof=com_feet_z"],
+    );
+    assert_eq!(s.spec.controller.vestibular[0].dof, "com_feet_z");
 }
 
 #[test]
