@@ -207,7 +207,8 @@ pub struct ObjectiveSpec {
 /// A centre-of-mass-over-feet term: per sample, e = the fore-aft (x) distance (m) of the
 /// whole-body centre of mass outside [r + `min`, r + `max`], where r is the mean x of the
 /// centres of mass of `bodies` (the feet: `calcn_r`, `calcn_l`), plus, where `lateral` is set,
-/// its sideways (z) distance beyond `lateral` from their mean z. The value is ∫e dt over
+/// its sideways (z) distance beyond `lateral` from their mean z; with `reference_at_start`, r
+/// and the mean z are the bodies' at the first step. The value is ∫e dt over
 /// [`start_time`, `end_time`] divided by the window's length; after an early end (fall, give-up)
 /// the rest of the window counts at the last sample's e, so that falling sooner cannot escape
 /// the term.
@@ -228,6 +229,11 @@ pub struct ComOverFeetSpec {
     pub lateral: Option<f64>,
     /// Weight (per m of mean distance outside the band).
     pub weight: f64,
+    /// Measure from the bodies' mean centre of mass at the first step (the feet where the
+    /// scenario placed them) instead of where they are now, so that a lifted foot moved under
+    /// the centre of mass cannot shrink the term; false (the default) follows the bodies.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub reference_at_start: bool,
     /// Active from this time (s).
     #[serde(default)]
     pub start_time: f64,
@@ -377,6 +383,8 @@ struct LoadShare {
 #[derive(Debug, Clone)]
 struct ComOverFeet {
     bodies: Vec<usize>,
+    /// The bodies' mean centre of mass (m) at the first step, where the term measures from it.
+    start: Option<nalgebra::Vector3<f64>>,
     /// ∫e dt (m·s) over the samples so far.
     integral: f64,
     /// The last step's e (m), taken in the window or not: what the rest of the window counts
@@ -581,6 +589,7 @@ impl Measures {
                         })
                     })
                     .collect::<Result<_, _>>()?,
+                start: None,
                 integral: 0.0,
                 last: 0.0,
             });
@@ -683,7 +692,11 @@ impl Measures {
             ls.samples += 1.0;
         }
         for (c, spec) in self.com_terms.iter_mut().zip(&self.spec.com_over_feet) {
-            let (offset, _) = state.com_relative_to(&c.bodies);
+            let (mut offset, _) = state.com_relative_to(&c.bodies);
+            if spec.reference_at_start {
+                let start = *c.start.get_or_insert(state.com - offset);
+                offset = state.com - start;
+            }
             let ahead = offset.x;
             let sideways = spec
                 .lateral

@@ -1023,6 +1023,7 @@ fn com_over_feet(start_time: f64, end_time: Option<f64>) -> ComOverFeetSpec {
         max: 0.15,
         lateral: None,
         weight: 100.0,
+        reference_at_start: false,
         start_time,
         end_time,
     }
@@ -1103,6 +1104,35 @@ fn the_com_over_feet_term_charges_the_distance_outside_its_band() {
         "com_over_feet",
     );
     assert!((v - 0.13).abs() < 1e-3, "{v}");
+    // The prosthetic foot lifted and moved 0.16 m sideways after the first step: followed, the
+    // feet's mean z moves to the centre of mass's (0.08 m) and the sideways excess goes from 0.03
+    // to 0; measured from the start it stays.
+    let lifted = |reference_at_start: bool| {
+        let mut spec = sideways.clone();
+        spec.reference_at_start = reference_at_start;
+        let mut o = objective();
+        o.com_over_feet = vec![spec];
+        let mut measures = Measures::new(&o, &m).unwrap();
+        let mut s = SimState::new(&m);
+        s.body_poses[right].translation.x = 0.30;
+        s.body_poses[left].translation.x = 0.40;
+        s.body_poses[right].translation.z = 0.1;
+        s.body_poses[left].translation.z = -0.1;
+        for k in 1..=1000 {
+            s.time = k as f64 * 1e-3;
+            s.com.x = 0.25;
+            s.com.z = 0.08;
+            measures.update(&m, &s, 1e-3);
+            s.body_poses[left].translation.z = 0.06;
+        }
+        term(
+            &measures.finish(sts_opt::objective::End::Complete),
+            "com_over_feet",
+        )
+    };
+    let (followed, fixed) = (lifted(false), lifted(true));
+    assert!((followed - 0.10).abs() < 1e-3, "{followed}");
+    assert!((fixed - 0.13).abs() < 1e-3, "{fixed}");
     // Bad terms are refused with their name: an unknown body, no bodies, min above max, a
     // negative sideways band, an end before the start.
     let mut o = objective();
