@@ -1082,32 +1082,11 @@ fn the_com_over_feet_term_charges_the_distance_outside_its_band() {
     let v = term(&run(com_over_feet(1.0, None), 0.8), "com_over_feet");
     assert!((v - 0.10).abs() < 1e-9, "{v}");
     // With a sideways band of ±0.05 m about the feet's mean z (0) and the centre of mass 0.08 m
-    // to the side: 0.03 m more at every sample.
+    // to the side: 0.03 m more at every sample. `left_z` is where the prosthetic foot is moved
+    // (lifted and swung) after the first step.
     let mut sideways = com_over_feet(0.5, Some(1.0));
     sideways.lateral = Some(0.05);
-    let mut o = objective();
-    o.com_over_feet = vec![sideways.clone()];
-    let mut measures = Measures::new(&o, &m).unwrap();
-    let mut s = SimState::new(&m);
-    s.body_poses[right].translation.x = 0.30;
-    s.body_poses[left].translation.x = 0.40;
-    s.body_poses[right].translation.z = 0.1;
-    s.body_poses[left].translation.z = -0.1;
-    for k in 1..=1000 {
-        s.time = k as f64 * 1e-3;
-        s.com.x = 0.25;
-        s.com.z = 0.08;
-        measures.update(&m, &s, 1e-3);
-    }
-    let v = term(
-        &measures.finish(sts_opt::objective::End::Complete),
-        "com_over_feet",
-    );
-    assert!((v - 0.13).abs() < 1e-3, "{v}");
-    // The prosthetic foot lifted and moved 0.16 m sideways after the first step: followed, the
-    // feet's mean z moves to the centre of mass's (0.08 m) and the sideways excess goes from 0.03
-    // to 0; measured from the start it stays.
-    let lifted = |reference_at_start: bool| {
+    let run_sideways = |reference_at_start: bool, left_z: f64| {
         let mut spec = sideways.clone();
         spec.reference_at_start = reference_at_start;
         let mut o = objective();
@@ -1123,14 +1102,19 @@ fn the_com_over_feet_term_charges_the_distance_outside_its_band() {
             s.com.x = 0.25;
             s.com.z = 0.08;
             measures.update(&m, &s, 1e-3);
-            s.body_poses[left].translation.z = 0.06;
+            s.body_poses[left].translation.z = left_z;
         }
         term(
             &measures.finish(sts_opt::objective::End::Complete),
             "com_over_feet",
         )
     };
-    let (followed, fixed) = (lifted(false), lifted(true));
+    let v = run_sideways(false, -0.1);
+    assert!((v - 0.13).abs() < 1e-3, "{v}");
+    // The prosthetic foot moved 0.16 m sideways after the first step: followed, the feet's mean
+    // z moves to the centre of mass's (0.08 m) and the sideways excess goes from 0.03 to 0;
+    // measured from the start it stays.
+    let (followed, fixed) = (run_sideways(false, 0.06), run_sideways(true, 0.06));
     assert!((followed - 0.10).abs() < 1e-3, "{followed}");
     assert!((fixed - 0.13).abs() < 1e-3, "{fixed}");
     // Bad terms are refused with their name: an unknown body, no bodies, min above max, a
