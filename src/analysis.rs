@@ -14,6 +14,19 @@ pub fn column(t: &Table, label: &str) -> Result<Vec<f64>, String> {
         .ok_or_else(|| format!("the trajectory has no column `{label}`"))
 }
 
+/// Vertical ground load (N) of contact group `group` per frame: `<group>_force_y` less the part
+/// the chair applied (`<group>_chair_force_y`), so that a foot on the seat's edge or struck
+/// against its underside does not count as standing on it. A trajectory written before that
+/// column existed is read as all ground.
+pub fn ground_load(t: &Table, group: &str) -> Result<Vec<f64>, String> {
+    let total = column(t, &format!("{group}_force_y"))?;
+    let chair = t.series(&format!("{group}_{}", crate::output::CHAIR_FORCE_COLUMN));
+    Ok(match chair {
+        Some(chair) => total.iter().zip(&chair).map(|(f, c)| f - c).collect(),
+        None => total,
+    })
+}
+
 /// Seat-off: the first time the seat force falls to zero (≤ `threshold` N) after it carried
 /// load and stays there for `hold` s (or to the end of the record), so that a bounce on the
 /// seat while the model settles (zero for a few frames, then loaded again) is not taken for
@@ -230,8 +243,8 @@ pub struct StandMeasures {
     pub standing: Option<(f64, f64)>,
     /// Whether the pelvis is still at or above `height` in the last frame.
     pub standing_at_end: bool,
-    /// Share of the summed vertical foot force carried by the intact (right) foot between the
-    /// first and last standing times (0–1; 0.5 is symmetric).
+    /// Share of the summed vertical ground load of the feet ([`ground_load`]) carried by the
+    /// intact (right) foot between the first and last standing times (0–1; 0.5 is symmetric).
     pub intact_share: Option<f64>,
     /// Largest forward distance of the whole-body COM ahead of the intact calcaneus between the
     /// first and last standing times (m, negative = behind the heel), and when (s).
@@ -241,12 +254,13 @@ pub struct StandMeasures {
 }
 
 /// Standing measures of a trajectory with columns `time`, `pelvis_ty`, `pelvis_tilt`,
-/// `pelvis_list`, `com_x`, `calcn_r_x`, `foot_r_force_y` and `foot_l_force_y`.
+/// `pelvis_list`, `com_x`, `calcn_r_x`, `foot_r_force_y` and `foot_l_force_y` (and, where
+/// recorded, the feet's `chair_force_y`, see [`ground_load`]).
 pub fn stand_measures(t: &Table, height: f64) -> Result<StandMeasures, String> {
     let time = column(t, "time")?;
     let ty = column(t, "pelvis_ty")?;
     let (com, heel) = (column(t, "com_x")?, column(t, "calcn_r_x")?);
-    let (right, left) = (column(t, "foot_r_force_y")?, column(t, "foot_l_force_y")?);
+    let (right, left) = (ground_load(t, "foot_r")?, ground_load(t, "foot_l")?);
     let (tilt, list) = (column(t, "pelvis_tilt")?, column(t, "pelvis_list")?);
     let first = ty.iter().position(|&y| y >= height);
     let last = ty.iter().rposition(|&y| y >= height);
@@ -296,7 +310,7 @@ pub fn stand_text(m: &StandMeasures) -> String {
     );
     if let Some(share) = m.intact_share {
         s += &format!(
-            "  intact foot carries {share:.3} of the vertical foot force over that time\n"
+            "  intact foot carries {share:.3} of the feet's vertical ground load over that time\n"
         );
     }
     if let Some((ahead, at)) = m.com_ahead_of_intact_heel {

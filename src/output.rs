@@ -35,9 +35,14 @@ pub const CONTACT_COLUMNS: [&str; 9] = [
     "force_x", "force_y", "force_z", "cop_x", "cop_y", "cop_z", "torque_x", "torque_y", "torque_z",
 ];
 
+/// Column recorded per contact group after [`CONTACT_COLUMNS`], `<group>_chair_force_y`: the
+/// vertical force (N) of `force_y` that the chair applies, so that a foot's ground load can be
+/// told from a foot resting on or striking the chair.
+pub const CHAIR_FORCE_COLUMN: &str = "chair_force_y";
+
 /// Column labels of a trajectory of `model`, in the order [`record_row`] writes them:
 /// time, DoF values (rad, m), DoF speeds, centre of mass, body COM positions and orientations,
-/// per-muscle state, contact forces and centres of pressure, limit, actuator and passive torques.
+/// per-muscle state, contact forces, centres of pressure and the chair's share, limit, actuator and passive torques.
 pub fn trajectory_labels(model: &Model) -> Vec<String> {
     let mut l = vec!["time".to_string()];
     l.extend(model.dofs.iter().map(|d| d.name.clone()));
@@ -69,6 +74,7 @@ pub fn trajectory_labels(model: &Model) -> Vec<String> {
         for c in CONTACT_COLUMNS {
             l.push(format!("{g}_{c}"));
         }
+        l.push(format!("{g}_{CHAIR_FORCE_COLUMN}"));
     }
     l.extend(
         model
@@ -118,6 +124,7 @@ pub fn record_row(state: &SimState, row: &mut Vec<f64>) {
         row.extend(c.force.iter());
         row.extend(c.cop.iter());
         row.extend(c.torque.iter());
+        row.push(c.chair_force.y);
     }
     row.extend(&state.limit_torques);
     row.extend(&state.actuator_torques);

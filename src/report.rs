@@ -37,9 +37,10 @@ pub struct Analysis {
     pub final_knee_flexion: [f64; 2],
     /// Largest horizontal displacement of each foot from its start (m), right then left.
     pub foot_slide: [f64; 2],
-    /// Vertical force on each foot at the end (N), right then left.
+    /// Vertical ground load on each foot at the end (N, [`ground_load`]), right then left.
     pub final_foot_load: [f64; 2],
-    /// Peak vertical GRF per foot (N) from seat-off to the end, right then left.
+    /// Peak vertical GRF per foot (N, ground only: [`ground_load`]) from seat-off to the end,
+    /// right then left.
     pub peak_grf: [f64; 2],
     /// DoA of peak vertical GRF (%, right = sound side).
     pub grf_doa: f64,
@@ -95,7 +96,7 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
     let mut peak_hip_moment = [0.0; 2];
     let mut knee_quasi_stiffness = [(0.0, 0.0); 2];
     for (k, s) in sides.iter().enumerate() {
-        let grf = column(t, &format!("foot_{s}_force_y"))?;
+        let grf = ground_load(t, &format!("foot_{s}"))?;
         peak_grf[k] = peak(&grf, &motion);
         final_foot_load[k] = *grf.last().unwrap_or(&0.0);
         let (x, z) = (
@@ -286,12 +287,12 @@ pub fn write_report(
         "ground_reaction.svg",
         grid(
             &[Chart {
-                title: "vertical contact forces".into(),
+                title: "vertical ground load of the feet, seat force".into(),
                 x_label: x_label.clone(),
                 y_label: "N".into(),
                 series: vec![
-                    line("right foot", column(t, "foot_r_force_y")?, false),
-                    line("left foot", column(t, "foot_l_force_y")?, true),
+                    line("right foot", ground_load(t, "foot_r")?, false),
+                    line("left foot", ground_load(t, "foot_l")?, true),
                     line("seat", column(t, "seat_force_y")?, false),
                 ],
                 markers: markers.clone(),
@@ -525,7 +526,7 @@ fn markdown(
         );
         let _ = writeln!(
             s,
-            "| intact foot's share of the vertical foot force while at or above {} m | {} |",
+            "| intact foot's share of the feet's vertical ground load while at or above {} m | {} |",
             st.height,
             st.intact_share.map_or("—".into(), |v| format!("{v:.3}"))
         );

@@ -199,7 +199,7 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
     );
     assert!(
         md.contains(&format!(
-            "| intact foot's share of the vertical foot force while at or above 0.88 m | {:.3} |",
+            "| intact foot's share of the feet's vertical ground load while at or above 0.88 m | {:.3} |",
             sr / (sr + sl)
         )),
         "{md}"
@@ -317,4 +317,33 @@ fn stand_measures_find_the_standing_interval_share_and_com() {
     let never = stand_measures(&stand_table(|_| 0.6), 0.88).unwrap();
     assert_eq!((never.standing, never.intact_share), (None, None));
     assert!(stand_text(&never).contains("never standing"));
+}
+
+#[test]
+fn a_foot_on_the_chair_is_not_ground_load() {
+    let standing = |t: f64| if (1.5..=2.2).contains(&t) { 0.9 } else { 0.6 };
+    let mut t = stand_table(standing);
+    assert_eq!(
+        ground_load(&t, "foot_l").unwrap(),
+        vec![200.0; 300],
+        "without a chair column, all of the force is ground load"
+    );
+    // The prosthetic foot's 200 N is 300 N from the ground and -100 N from the chair (struck
+    // from below); the intact foot rests 100 N of its 600 N on the seat's edge.
+    t.labels.push("foot_l_chair_force_y".into());
+    t.labels.push("foot_r_chair_force_y".into());
+    for row in &mut t.rows {
+        row.extend([-100.0, 100.0]);
+    }
+    assert_eq!(ground_load(&t, "foot_l").unwrap(), vec![300.0; 300]);
+    assert_eq!(ground_load(&t, "foot_r").unwrap(), vec![500.0; 300]);
+    let m = stand_measures(&t, STANDING_PELVIS_HEIGHT).unwrap();
+    assert!(
+        (m.intact_share.unwrap() - 500.0 / 800.0).abs() < 1e-12,
+        "{m:?}"
+    );
+    assert!(
+        ground_load(&t, "seat").is_err(),
+        "a group without columns is an error"
+    );
 }

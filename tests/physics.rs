@@ -3,6 +3,7 @@
 mod common;
 
 use common::{HoldController, model};
+use nalgebra::Vector3;
 use sts_opt::controller::ConstantExcitation;
 use sts_opt::evaluate::Evaluator;
 use sts_opt::model::FrictionIntegration;
@@ -167,6 +168,44 @@ fn seated_model_at_minimum_excitation_stays_seated() {
         sim.state().contacts[seat].force.y > 0.3 * m.weight(),
         "the chair carries the body"
     );
+}
+
+/// Seated at rest, under either friction integration, the seat's contact force is all the
+/// chair's and the feet's is all the ground's: the split the analyses read a foot's ground load
+/// from.
+#[test]
+fn seated_contact_forces_are_split_between_chair_and_ground() {
+    for friction in [FrictionIntegration::Explicit, FrictionIntegration::Implicit] {
+        let mut m = (*model("tests/data/seated_hold.ron")).clone();
+        m.joint_formulation = JointFormulation::Multibody;
+        m.friction_integration = friction;
+        let m = std::sync::Arc::new(m);
+        let mut sim = Simulation::new(m.clone());
+        let q0 = sim.state().q.clone();
+        let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
+        while sim.state().time < 0.3 {
+            sim.step(&mut c).unwrap();
+        }
+        let contacts = &sim.state().contacts;
+        let seat = &contacts[m.contact_group_index("seat").unwrap()];
+        assert!(
+            seat.force.y > 0.3 * m.weight(),
+            "{friction:?}: seat {seat:?}"
+        );
+        assert_eq!(
+            seat.chair_force, seat.force,
+            "{friction:?}: the seat's force"
+        );
+        for foot in ["foot_r", "foot_l"] {
+            let g = &contacts[m.contact_group_index(foot).unwrap()];
+            assert!(g.force.y > 0.05 * m.weight(), "{friction:?}: {foot} {g:?}");
+            assert_eq!(
+                g.chair_force,
+                Vector3::zeros(),
+                "{friction:?}: {foot} on the chair"
+            );
+        }
+    }
 }
 
 #[test]

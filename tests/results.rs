@@ -1,10 +1,11 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
 //! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12, 17,
-//! 22, 25, 27, 28 and 36 reproduce and stand (step 29 reproduces its mean).
+//! 22, 25, 27, 28, 36 and 39 reproduce and stand (step 29 reproduces its mean), and step 114h
+//! reproduces with its lifted foot striking the chair.
 
 mod common;
 
-use sts_opt::analysis::column;
+use sts_opt::analysis::{column, ground_load};
 use sts_opt::output::read_table;
 
 /// Runs `sts-opt eval PAR [--scenario S] --out OUT` and returns what it printed.
@@ -27,13 +28,14 @@ fn eval(
     String::from_utf8_lossy(&output.stdout).to_string()
 }
 
+/// Re-simulates `results/<name>/best.par`, checks the printed score against the committed
+/// `score.json` bit for bit, and checks how the trajectory splits the contact forces: the ground
+/// only pushes up, so a foot's ground load ([`ground_load`]: its vertical force less the chair's
+/// part) is never negative, and the seat touches nothing but the chair.
 fn eval_reproduces(name: &str) {
     let dir = common::path(&format!("results/{name}"));
-    let printed = eval(
-        &dir.join("best.par"),
-        None,
-        &common::Scratch::new(&format!("results-{name}")),
-    );
+    let out_dir = common::Scratch::new(&format!("results-{name}"));
+    let printed = eval(&dir.join("best.par"), None, &out_dir);
     let committed: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("score.json")).unwrap()).unwrap();
     let total = committed["total"].as_f64().unwrap();
@@ -41,6 +43,21 @@ fn eval_reproduces(name: &str) {
         printed.starts_with(&format!("score {total:?} ")),
         "eval printed `{}`, committed {total:?}",
         printed.lines().next().unwrap_or("")
+    );
+    let trajectory = read_table(&out_dir.join("trajectory.csv")).unwrap();
+    for foot in ["foot_r", "foot_l"] {
+        let least = ground_load(&trajectory, foot)
+            .unwrap()
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        assert!(least > -1e-6, "{foot}'s ground load reaches {least} N");
+    }
+    let seat = column(&trajectory, "seat_force_y").unwrap();
+    let seat_chair = column(&trajectory, "seat_chair_force_y").unwrap();
+    assert!(seat.iter().any(|f| *f > 0.0), "the seat never carries load");
+    assert_eq!(
+        seat, seat_chair,
+        "the seat's vertical force is not all the chair's"
     );
 }
 
@@ -372,5 +389,29 @@ fn continuation_step_39_reproduces_and_stands_a_quarter_of_the_way_to_the_thesis
             to: 4.0,
             limit: 60.0,
         },
+    );
+}
+
+/// Step 114h (README): the lifted prosthetic foot, swung back under the chair, strikes the
+/// seat's underside at about 2.47 s. The trajectory records that force as the chair's part of
+/// the foot's (about -143 N, pointing down), and the foot's ground load stays at or above zero.
+#[test]
+fn continuation_step_114h_reproduces_and_its_foot_strikes_the_chair_not_the_ground() {
+    let series = replay_step(
+        "114h_c7_rise_abductors",
+        "2.720 s simulated; given up at t = 2.720 s",
+    );
+    let (force, chair) = (series("foot_l_force_y"), series("foot_l_chair_force_y"));
+    let least = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(
+        least(&chair) < -100.0,
+        "the chair's least push {}",
+        least(&chair)
+    );
+    let ground: Vec<f64> = force.iter().zip(&chair).map(|(f, c)| f - c).collect();
+    assert!(
+        least(&ground) > -1e-6,
+        "ground load reaches {} N",
+        least(&ground)
     );
 }

@@ -36,6 +36,10 @@ pub struct ContactOutput {
     /// applied at `cop` it reproduces the contacts' resultant exactly (for feet on the ground,
     /// the free moment about the vertical from friction).
     pub torque: Vector3<f64>,
+    /// The part of `force` the chair applies (N, world frame): a foot pressed on the seat's
+    /// edge or struck against its underside is in contact but carries no standing load, so
+    /// analyses take a foot's ground load as `force - chair_force`.
+    pub chair_force: Vector3<f64>,
 }
 
 /// Everything observable about the simulation at one instant (SI units, rad).
@@ -166,6 +170,14 @@ pub const REVERSAL_FORCE_THRESHOLD: f64 = 10.0;
 fn pair_index(contact: usize, end: usize, environment: usize) -> usize {
     (contact * 2 + end) * 2 + environment
 }
+
+/// Whether the pair of [`pair_index`] `pair` is a contact with the chair.
+fn is_chair_pair(pair: usize) -> bool {
+    pair % 2 == CHAIR_ENVIRONMENT
+}
+
+/// Environment index of the chair in [`pair_index`].
+const CHAIR_ENVIRONMENT: usize = 1;
 
 /// Records a pair's friction force of this step, counting a reversal against the last one
 /// (both above [`REVERSAL_FORCE_THRESHOLD`]).
@@ -458,6 +470,9 @@ impl Simulation {
                     };
                     let g = &mut self.state.contacts[c.group];
                     g.force += f;
+                    if k == CHAIR_ENVIRONMENT {
+                        g.chair_force += f;
+                    }
                     let fn_ = f.dot(&pen.normal).max(0.0);
                     g.cop += pen.point * fn_;
                     g.torque += pen.point.cross(&f);
@@ -512,6 +527,9 @@ impl Simulation {
             let f = solver.forces[i];
             let g = &mut self.state.contacts[pair.group];
             g.force += f;
+            if is_chair_pair(i) {
+                g.chair_force += f;
+            }
             g.torque += pair.point.cross(&f);
             record_friction(
                 &mut self.previous_friction[i],
