@@ -42,7 +42,8 @@ pub const CHAIR_FORCE_COLUMN: &str = "chair_force_y";
 
 /// Column labels of a trajectory of `model`, in the order [`record_row`] writes them:
 /// time, DoF values (rad, m), DoF speeds, centre of mass, body COM positions and orientations,
-/// per-muscle state, contact forces, centres of pressure and the chair's share, limit, actuator and passive torques.
+/// per-muscle state, contact forces, centres of pressure, moments and the chair's vertical
+/// part, limit, actuator and passive torques.
 pub fn trajectory_labels(model: &Model) -> Vec<String> {
     let mut l = vec!["time".to_string()];
     l.extend(model.dofs.iter().map(|d| d.name.clone()));
