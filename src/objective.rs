@@ -244,8 +244,9 @@ pub struct ComOverFeetSpec {
 
 /// A load-share term: per sample, e = max(0, F_group / ΣF_of − `max`) with F the vertical forces
 /// (N) of contact groups (all of a group's contacts, the chair's included, as the committed
-/// searches that used it were scored), averaged over the samples of [`start_time`, `end_time`]. A sample whose
-/// summed load is below `min_load` (a fraction of body weight: airborne or fallen) counts 0.
+/// searches that used it were scored), averaged over the samples of [`start_time`, `end_time`].
+/// A sample whose summed load is below `min_load` (a fraction of body weight: airborne or
+/// fallen) counts 0.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LoadShareSpec {
