@@ -43,10 +43,38 @@ pub fn parse_axis(arg: &str) -> Result<SweepAxis, String> {
     if n > 10_000 {
         return Err(format!("`{arg}`: {n} points is too many"));
     }
+    let decimals = match (decimals(parts[0]), decimals(parts[2])) {
+        (Some(a), Some(b)) => Some(a.max(b)),
+        _ => None,
+    };
     Ok(SweepAxis {
         name: name.trim().to_string(),
-        values: (0..n).map(|i| start + i as f64 * step).collect(),
+        values: (0..n)
+            .map(|i| round_to(start + i as f64 * step, decimals))
+            .collect(),
     })
+}
+
+/// Digits after the decimal point as written (`0.1432` → 4), or `None` for a number in
+/// exponent notation, whose value is then left as computed.
+fn decimals(written: &str) -> Option<i32> {
+    let written = written.trim();
+    if written.contains(['e', 'E']) {
+        return None;
+    }
+    Some(written.split_once('.').map_or(0, |(_, f)| f.len() as i32))
+}
+
+/// `v` rounded to `decimals` places, so that a grid point is the number a user would write
+/// (0.3, not 0.1 + 2 × 0.1 = 0.30000000000000004): the same double as parsing it.
+fn round_to(v: f64, decimals: Option<i32>) -> f64 {
+    match decimals {
+        Some(d) if d <= 15 => {
+            let scale = 10f64.powi(d);
+            (v * scale).round() / scale
+        }
+        _ => v,
+    }
 }
 
 /// The cartesian product of the axes' values, first axis slowest.

@@ -1437,6 +1437,13 @@ fn sweep_ranges_expand_and_bad_ones_are_refused() {
     );
     let b = parse_axis("c=1:2:1").unwrap();
     assert_eq!(grid(&[a, b]).len(), 10);
+    // Grid points are the numbers one would write, the doubles that parsing them gives.
+    let thesis = parse_axis("k=0:0.3:0.1").unwrap().values;
+    assert_eq!(thesis, vec![0.0, 0.1, 0.2, 0.3], "not 0.30000000000000004");
+    let thesis = parse_axis("k=0:0.2864:0.1432").unwrap().values;
+    assert_eq!(thesis, vec![0.0, 0.1432, 0.2864]);
+    let exponent = parse_axis("k=0:3e-1:1e-1").unwrap().values;
+    assert_eq!(exponent.len(), 4, "exponent notation expands as before");
 }
 
 #[test]
