@@ -6,7 +6,12 @@
 mod common;
 
 use sts_opt::analysis::{column, ground_load};
-use sts_opt::output::read_table;
+use sts_opt::output::{Table, read_table};
+
+/// The least value of a series (+∞ for none).
+fn least(v: &[f64]) -> f64 {
+    v.iter().copied().fold(f64::INFINITY, f64::min)
+}
 
 /// Runs `sts-opt eval PAR [--scenario S] --out OUT` and returns what it printed.
 fn eval(
@@ -46,11 +51,8 @@ fn eval_reproduces(name: &str) {
     );
     let trajectory = read_table(&out_dir.join("trajectory.csv")).unwrap();
     for foot in ["foot_r", "foot_l"] {
-        let least = ground_load(&trajectory, foot)
-            .unwrap()
-            .into_iter()
-            .fold(f64::INFINITY, f64::min);
-        assert!(least > -1e-6, "{foot}'s ground load reaches {least} N");
+        let lowest = least(&ground_load(&trajectory, foot).unwrap());
+        assert!(lowest > -1e-6, "{foot}'s ground load reaches {lowest} N");
     }
     let seat = column(&trajectory, "seat_force_y").unwrap();
     let seat_chair = column(&trajectory, "seat_chair_force_y").unwrap();
@@ -75,6 +77,12 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score() {
 /// the last best of its history bit for bit, followed by `ending` (how long it simulated and
 /// why it stopped, as `eval` prints it), and returns the trajectory's columns by name.
 fn replay_step(step: &str, ending: &str) -> impl Fn(&str) -> Vec<f64> {
+    let trajectory = replay_table(step, ending);
+    move |name: &str| column(&trajectory, name).unwrap()
+}
+
+/// [`replay_step`]'s checks, returning the trajectory as a table.
+fn replay_table(step: &str, ending: &str) -> Table {
     let dir = common::path(&format!("results/prosthesis/continuation/{step}"));
     let out_dir = common::Scratch::new(&format!("continuation-{step}"));
     let printed = eval(
@@ -97,8 +105,7 @@ fn replay_step(step: &str, ending: &str) -> impl Fn(&str) -> Vec<f64> {
         "eval printed `{}`, history best {best:?}",
         printed.lines().next().unwrap_or("")
     );
-    let trajectory = read_table(&out_dir.join("trajectory.csv")).unwrap();
-    move |name: &str| column(&trajectory, name).unwrap()
+    read_table(&out_dir.join("trajectory.csv")).unwrap()
 }
 
 /// How `eval` ends its score line for a result that stays up for the whole 5 s.
@@ -397,18 +404,17 @@ fn continuation_step_39_reproduces_and_stands_a_quarter_of_the_way_to_the_thesis
 /// the foot's (about -143 N, pointing down), and the foot's ground load stays at or above zero.
 #[test]
 fn continuation_step_114h_reproduces_and_its_foot_strikes_the_chair_not_the_ground() {
-    let series = replay_step(
+    let trajectory = replay_table(
         "114h_c7_rise_abductors",
         "2.720 s simulated; given up at t = 2.720 s",
     );
-    let (force, chair) = (series("foot_l_force_y"), series("foot_l_chair_force_y"));
-    let least = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let chair = column(&trajectory, "foot_l_chair_force_y").unwrap();
     assert!(
         least(&chair) < -100.0,
         "the chair's least push {}",
         least(&chair)
     );
-    let ground: Vec<f64> = force.iter().zip(&chair).map(|(f, c)| f - c).collect();
+    let ground = ground_load(&trajectory, "foot_l").unwrap();
     assert!(
         least(&ground) > -1e-6,
         "ground load reaches {} N",
