@@ -187,10 +187,8 @@ impl Evaluator {
                     "fell at t = {t:.3} s (COM below {} of its initial height)",
                     s.spec.objective.fall_fraction
                 ));
-            } else if measures.hopeless(sim.state()) {
-                end = End::GaveUp(format!(
-                    "given up at t = {t:.3} s (pelvis still below the give-up height)"
-                ));
+            } else if let Some(reason) = measures.hopeless(&model, sim.state()) {
+                end = End::GaveUp(reason);
             } else if let Some(c) = cutoff
                 && k % check_every == 0
             {

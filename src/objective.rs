@@ -145,6 +145,26 @@ pub struct GiveUpSpec {
     pub time: f64,
     /// Minimum task-DoF value (pelvis height, m) at that time.
     pub min: f64,
+    /// Bodies that must stay down: a candidate that lifts one of them is given up (a search aid,
+    /// not a thesis term), so that a motion standing on the other leg stops scoring as a stand
+    /// and pays the fall term for the time it loses; none (the default) checks no body.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lifted: Vec<LiftedSpec>,
+}
+
+/// A body that must stay down (see [`GiveUpSpec::lifted`]): the candidate is given up once,
+/// at or after `start_time`, the body's origin is more than `height` above where it was at the
+/// first step.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LiftedSpec {
+    /// Body (`calcn_l`, the prosthetic foot).
+    pub body: String,
+    /// Rise of the body's origin above its first-step height that gives the candidate up (m).
+    pub height: f64,
+    /// Checked from this time (s).
+    #[serde(default)]
+    pub start_time: f64,
 }
 
 /// How a simulated rise ended.
@@ -346,6 +366,7 @@ pub struct Measures {
     task_dof: usize,
     ranges: Vec<Range>,
     feet: Vec<Foot>,
+    lifted: Vec<Lifted>,
     seat: Option<SeatLoad>,
     shares: Vec<LoadShare>,
     com_terms: Vec<ComOverFeet>,
@@ -392,6 +413,18 @@ struct ComOverFeet {
     /// The last step's e (m), taken in the window or not: what the rest of the window counts
     /// at after an early end.
     last: f64,
+}
+
+/// A resolved give-up-when-lifted check.
+#[derive(Debug, Clone)]
+struct Lifted {
+    body: usize,
+    height: f64,
+    start_time: f64,
+    /// The body origin's height (m) at the first step.
+    start_height: Option<f64>,
+    /// The body origin's height (m) now.
+    height_now: f64,
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -517,6 +550,28 @@ impl Measures {
                 })
             })
             .collect::<Result<Vec<_>, ObjectiveError>>()?;
+        let lifted = spec
+            .give_up
+            .iter()
+            .flat_map(|g| &g.lifted)
+            .map(|l| {
+                if !(l.height.is_finite() && l.height > 0.0) {
+                    return Err(ObjectiveError(format!(
+                        "give_up.lifted `{}`: height {} m must be above 0",
+                        l.body, l.height
+                    )));
+                }
+                Ok(Lifted {
+                    body: model.body_index(&l.body).ok_or_else(|| {
+                        ObjectiveError(format!("give_up.lifted: unknown body `{}`", l.body))
+                    })?,
+                    height: l.height,
+                    start_time: l.start_time,
+                    start_height: None,
+                    height_now: 0.0,
+                })
+            })
+            .collect::<Result<Vec<_>, ObjectiveError>>()?;
         let seat = spec
             .seat_load
             .as_ref()
@@ -611,6 +666,7 @@ impl Measures {
             task_dof,
             ranges,
             feet,
+            lifted,
             seat,
             shares,
             com_terms,
@@ -714,6 +770,11 @@ impl Measures {
             f.vertical += (p.y - y0).abs() * dt;
             f.horizontal += ((p.x - x0).hypot(p.z - z0) - f.horizontal_allowance).max(0.0) * dt;
         }
+        for l in &mut self.lifted {
+            let y = state.body_poses[l.body].translation.vector.y;
+            l.start_height.get_or_insert(y);
+            l.height_now = y;
+        }
     }
 
     /// A lower bound of the final score, from the state so far: every term's accumulated penalty
@@ -802,13 +863,30 @@ impl Measures {
         f(format_args!("fall"), 0.0, s.fall_weight);
     }
 
-    /// Whether the candidate should be given up: at or after the give-up time with the task DoF
-    /// still below the give-up minimum.
-    pub fn hopeless(&self, state: &SimState) -> bool {
-        self.spec
-            .give_up
-            .as_ref()
-            .is_some_and(|g| state.time >= g.time && state.q[self.task_dof] < g.min)
+    /// Why the candidate should be given up, if it should: at or after the give-up time with the
+    /// task DoF still below the give-up minimum, or with a body that must stay down lifted (see
+    /// [`GiveUpSpec::lifted`]). Allocates only for the reason of a candidate given up.
+    pub fn hopeless(&self, model: &Model, state: &SimState) -> Option<String> {
+        let g = self.spec.give_up.as_ref()?;
+        if state.time >= g.time && state.q[self.task_dof] < g.min {
+            return Some(format!(
+                "given up at t = {:.3} s (pelvis still below the give-up height)",
+                state.time
+            ));
+        }
+        self.lifted
+            .iter()
+            .find(|l| {
+                state.time >= l.start_time
+                    && l.start_height
+                        .is_some_and(|y0| l.height_now - y0 > l.height)
+            })
+            .map(|l| {
+                format!(
+                    "given up at t = {:.3} s ({} lifted more than {} m)",
+                    state.time, model.bodies[l.body].name, l.height
+                )
+            })
     }
 
     /// Whether the COM has fallen below the fall fraction of `initial_com_height`.

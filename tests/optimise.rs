@@ -879,6 +879,75 @@ fn objective_terms_on_synthetic_trajectories() {
 }
 
 #[test]
+fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
+    use sts_opt::objective::{GiveUpSpec, LiftedSpec};
+    let m = common::model("scenarios/models/baseline.ron");
+    let mut o = objective();
+    o.give_up = Some(GiveUpSpec {
+        time: 10.0,
+        min: 0.0,
+        lifted: vec![LiftedSpec {
+            body: "calcn_l".into(),
+            height: 0.02,
+            start_time: 0.5,
+        }],
+    });
+    let foot = m.body_index("calcn_l").unwrap();
+    let mut measures = Measures::new(&o, &m).unwrap();
+    let mut s = SimState::new(&m);
+    let start = s.body_poses[foot].translation.vector;
+    // The foot's rise above its first-step height (m) at each time (s): 3 cm before the check
+    // starts, 1.5 cm after it, then 2.5 cm from 1.2 s.
+    let rise = |t: f64| match t {
+        t if t < 0.2 => 0.0,
+        t if t < 0.4 => 0.03,
+        t if t < 1.2 => 0.015,
+        _ => 0.025,
+    };
+    let mut given_up = None;
+    for k in 0..=2000 {
+        s.time = k as f64 * 1e-3;
+        s.body_poses[foot].translation.vector = start + nalgebra::Vector3::y() * rise(s.time);
+        measures.update(&m, &s, 1e-3);
+        if let Some(reason) = measures.hopeless(&m, &s) {
+            given_up = Some((s.time, reason));
+            break;
+        }
+    }
+    let (t, reason) = given_up.expect("the lifted foot was never given up");
+    assert!((t - 1.2).abs() < 1e-9, "given up at {t} s");
+    assert!(reason.contains("calcn_l lifted"), "{reason}");
+    // A foot raised sideways or forwards only is not lifted.
+    let mut measures = Measures::new(&o, &m).unwrap();
+    for k in 0..=1000 {
+        s.time = k as f64 * 1e-3;
+        s.body_poses[foot].translation.vector = start + nalgebra::Vector3::new(0.1, 0.0, 0.1);
+        measures.update(&m, &s, 1e-3);
+        assert_eq!(measures.hopeless(&m, &s), None);
+    }
+    // A body the model lacks and a height that is not above zero are refused, naming them.
+    let mut bad = o.clone();
+    bad.give_up.as_mut().unwrap().lifted[0].body = "calcn_x".into();
+    let e = Measures::new(&bad, &m).err().unwrap().to_string();
+    assert!(e.contains("calcn_x"), "{e}");
+    bad.give_up.as_mut().unwrap().lifted[0] = LiftedSpec {
+        body: "calcn_l".into(),
+        height: 0.0,
+        start_time: 0.0,
+    };
+    let e = Measures::new(&bad, &m).err().unwrap().to_string();
+    assert!(e.contains("height 0 m"), "{e}");
+    // A scenario writes the rule as a list under `give_up`.
+    let s = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &[r#"objective.give_up.lifted=[(body: "calcn_l", height: 0.03)]"#.to_string()],
+    )
+    .unwrap();
+    let lifted = &s.spec.objective.give_up.as_ref().unwrap().lifted;
+    assert_eq!((lifted[0].height, lifted[0].start_time), (0.03, 0.0));
+}
+
+#[test]
 fn a_range_term_with_an_end_time_counts_only_its_window() {
     let m = common::model("scenarios/models/baseline.ron");
     let knee = m.dof_index("knee_angle_r").unwrap();
