@@ -8,6 +8,7 @@
 
 use crate::model::{DofKind, Model};
 use crate::sim::SimState;
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// Task: a DoF (pelvis height) must stay at or above `min` from `start_time` on.
@@ -154,7 +155,7 @@ pub struct GiveUpSpec {
 
 /// A body that must stay down (see [`GiveUpSpec::lifted`]): the candidate is given up once,
 /// at or after `start_time`, the body's origin is more than `height` above where it was at the
-/// first step.
+/// first step, or, where `slide` is set, more than `slide` from there horizontally.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LiftedSpec {
@@ -162,6 +163,11 @@ pub struct LiftedSpec {
     pub body: String,
     /// Rise of the body's origin above its first-step height that gives the candidate up (m).
     pub height: f64,
+    /// Horizontal distance of the body's origin from its first-step position that gives the
+    /// candidate up (m): a foot dragged along the ground is not standing on; none (the default)
+    /// checks height only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slide: Option<f64>,
     /// Checked from this time (s).
     #[serde(default)]
     pub start_time: f64,
@@ -420,11 +426,26 @@ struct ComOverFeet {
 struct Lifted {
     body: usize,
     height: f64,
+    slide: Option<f64>,
     start_time: f64,
-    /// The body origin's height (m) at the first step.
-    start_height: Option<f64>,
-    /// The body origin's height (m) now.
-    height_now: f64,
+    /// The body origin's position (m) at the first step.
+    start: Option<Vector3<f64>>,
+    /// The body origin's position (m) now.
+    now: Vector3<f64>,
+}
+
+impl Lifted {
+    /// What the body has done that gives the candidate up, if anything: "lifted more than h m"
+    /// or "slid more than s m".
+    fn breach(&self) -> Option<String> {
+        let d = self.now - self.start?;
+        if d.y > self.height {
+            return Some(format!("lifted more than {} m", self.height));
+        }
+        self.slide
+            .filter(|&s| d.x.hypot(d.z) > s)
+            .map(|s| format!("slid more than {s} m"))
+    }
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -555,20 +576,23 @@ impl Measures {
             .iter()
             .flat_map(|g| &g.lifted)
             .map(|l| {
-                if !(l.height.is_finite() && l.height > 0.0) {
-                    return Err(ObjectiveError(format!(
-                        "give_up.lifted `{}`: height {} m must be above 0",
-                        l.body, l.height
-                    )));
+                for (what, value) in [("height", Some(l.height)), ("slide", l.slide)] {
+                    if let Some(v) = value.filter(|v| !(v.is_finite() && *v > 0.0)) {
+                        return Err(ObjectiveError(format!(
+                            "give_up.lifted `{}`: {what} {v} m must be above 0",
+                            l.body
+                        )));
+                    }
                 }
                 Ok(Lifted {
                     body: model.body_index(&l.body).ok_or_else(|| {
                         ObjectiveError(format!("give_up.lifted: unknown body `{}`", l.body))
                     })?,
                     height: l.height,
+                    slide: l.slide,
                     start_time: l.start_time,
-                    start_height: None,
-                    height_now: 0.0,
+                    start: None,
+                    now: Vector3::zeros(),
                 })
             })
             .collect::<Result<Vec<_>, ObjectiveError>>()?;
@@ -771,9 +795,9 @@ impl Measures {
             f.horizontal += ((p.x - x0).hypot(p.z - z0) - f.horizontal_allowance).max(0.0) * dt;
         }
         for l in &mut self.lifted {
-            let y = state.body_poses[l.body].translation.vector.y;
-            l.start_height.get_or_insert(y);
-            l.height_now = y;
+            let p = state.body_poses[l.body].translation.vector;
+            l.start.get_or_insert(p);
+            l.now = p;
         }
     }
 
@@ -876,16 +900,14 @@ impl Measures {
         }
         self.lifted
             .iter()
-            .find(|l| {
-                state.time >= l.start_time
-                    && l.start_height
-                        .is_some_and(|y0| l.height_now - y0 > l.height)
-            })
-            .map(|l| {
-                format!(
-                    "given up at t = {:.3} s ({} lifted more than {} m)",
-                    state.time, model.bodies[l.body].name, l.height
-                )
+            .filter(|l| state.time >= l.start_time)
+            .find_map(|l| {
+                l.breach().map(|what| {
+                    format!(
+                        "given up at t = {:.3} s ({} {what})",
+                        state.time, model.bodies[l.body].name
+                    )
+                })
             })
     }
 

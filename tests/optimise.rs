@@ -889,6 +889,7 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
         lifted: vec![LiftedSpec {
             body: "calcn_l".into(),
             height: 0.02,
+            slide: None,
             start_time: 0.5,
         }],
     });
@@ -917,14 +918,30 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
     let (t, reason) = given_up.expect("the lifted foot was never given up");
     assert!((t - 1.2).abs() < 1e-9, "given up at {t} s");
     assert!(reason.contains("calcn_l lifted"), "{reason}");
-    // A foot raised sideways or forwards only is not lifted.
-    let mut measures = Measures::new(&o, &m).unwrap();
-    for k in 0..=1000 {
-        s.time = k as f64 * 1e-3;
-        s.body_poses[foot].translation.vector = start + nalgebra::Vector3::new(0.1, 0.0, 0.1);
-        measures.update(&m, &s, 1e-3);
-        assert_eq!(measures.hopeless(&m, &s), None);
-    }
+    // A foot moved 5 cm along the ground (3-4-5 split between x and z) from 1 s is not lifted;
+    // with a 4 cm slide limit it is given up as slid, and with a 6 cm one it is not.
+    let slid = |slide: Option<f64>| {
+        let mut o = o.clone();
+        o.give_up.as_mut().unwrap().lifted[0].slide = slide;
+        let mut measures = Measures::new(&o, &m).unwrap();
+        let mut s = SimState::new(&m);
+        for k in 0..=2000 {
+            s.time = k as f64 * 1e-3;
+            let moved = if s.time < 1.0 { 0.0 } else { 0.01 };
+            s.body_poses[foot].translation.vector =
+                start + nalgebra::Vector3::new(3.0 * moved, 0.0, 4.0 * moved);
+            measures.update(&m, &s, 1e-3);
+            if let Some(reason) = measures.hopeless(&m, &s) {
+                return Some((s.time, reason));
+            }
+        }
+        None
+    };
+    assert_eq!(slid(None), None);
+    assert_eq!(slid(Some(0.06)), None);
+    let (t, reason) = slid(Some(0.04)).expect("the slid foot was never given up");
+    assert!((t - 1.0).abs() < 1e-9, "given up at {t} s");
+    assert!(reason.contains("calcn_l slid more than 0.04 m"), "{reason}");
     // A body the model lacks and a height that is not above zero are refused, naming them.
     let mut bad = o.clone();
     bad.give_up.as_mut().unwrap().lifted[0].body = "calcn_x".into();
@@ -933,18 +950,27 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
     bad.give_up.as_mut().unwrap().lifted[0] = LiftedSpec {
         body: "calcn_l".into(),
         height: 0.0,
+        slide: None,
         start_time: 0.0,
     };
     let e = Measures::new(&bad, &m).err().unwrap().to_string();
     assert!(e.contains("height 0 m"), "{e}");
+    bad.give_up.as_mut().unwrap().lifted[0].height = 0.02;
+    bad.give_up.as_mut().unwrap().lifted[0].slide = Some(-0.01);
+    let e = Measures::new(&bad, &m).err().unwrap().to_string();
+    assert!(e.contains("slide -0.01 m"), "{e}");
     // A scenario writes the rule as a list under `give_up`.
     let s = load_scenario(
         &common::path("scenarios/baseline.ron"),
-        &[r#"objective.give_up.lifted=[(body: "calcn_l", height: 0.03)]"#.to_string()],
+        &[
+            r#"objective.give_up.lifted=[(body: "calcn_l", height: 0.03, slide: 0.05)]"#
+                .to_string(),
+        ],
     )
     .unwrap();
     let lifted = &s.spec.objective.give_up.as_ref().unwrap().lifted;
-    assert_eq!((lifted[0].height, lifted[0].start_time), (0.03, 0.0));
+    let read = (lifted[0].height, lifted[0].slide, lifted[0].start_time);
+    assert_eq!(read, (0.03, Some(0.05), 0.0));
 }
 
 #[test]
