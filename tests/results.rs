@@ -1,7 +1,8 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
 //! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12, 17,
 //! 22, 25, 27, 28, 36 and 39 reproduce and stand (step 29 reproduces its mean), and step 114h
-//! reproduces with its lifted foot striking the chair.
+//! reproduces with its lifted foot striking the chair; step 120 reproduces and keeps the
+//! prosthetic foot down longer than step 117.
 
 mod common;
 
@@ -420,4 +421,46 @@ fn continuation_step_114h_reproduces_and_its_foot_strikes_the_chair_not_the_grou
         "ground load reaches {} N",
         least(&ground)
     );
+}
+
+/// The simulated time (s) in `eval`'s score line, `score X (T s simulated; …`.
+fn simulated_time(printed: &str) -> f64 {
+    let line = printed.lines().next().unwrap_or("");
+    let after = line.split('(').nth(1).unwrap_or("");
+    match after.split(' ').next().map(str::parse::<f64>) {
+        Some(Ok(t)) => t,
+        _ => panic!("no simulated time in `{line}`"),
+    }
+}
+
+#[test]
+fn continuation_step_120_reproduces_and_keeps_the_prosthetic_foot_down_longer_than_step_117() {
+    let trajectory = replay_table(
+        "120_c7_foot_down",
+        "2.218 s simulated; given up at t = 2.218 s (calcn_l lifted more than 0.02 m))",
+    );
+    // Before the lift it stood with the prosthetic foot on the ground and carrying load.
+    let pelvis = column(&trajectory, "pelvis_ty").unwrap();
+    let load = ground_load(&trajectory, "foot_l").unwrap();
+    let stood_on_it = pelvis
+        .iter()
+        .zip(&load)
+        .any(|(&p, &f)| p >= 0.88 && f > 20.0);
+    assert!(
+        stood_on_it,
+        "never up with the prosthetic foot carrying 20 N"
+    );
+    // Step 117's best under step 120's rule lifts the foot more than half a second sooner.
+    let out = common::Scratch::new("step-117-under-step-120");
+    let printed = eval(
+        &common::path("results/prosthesis/continuation/117_c7_rise_residual_small/best.par"),
+        Some(&common::path("scenarios/continuation/120_c7_foot_down.ron")),
+        &out,
+    );
+    assert!(
+        printed.contains("calcn_l lifted more than 0.02 m"),
+        "{printed}"
+    );
+    let t = simulated_time(&printed);
+    assert!(t < 2.218 - 0.5, "step 117's best given up at {t} s");
 }
