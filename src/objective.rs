@@ -888,8 +888,8 @@ impl Measures {
     }
 
     /// Why the candidate should be given up, if it should: at or after the give-up time with the
-    /// task DoF still below the give-up minimum, or with a body that must stay down lifted (see
-    /// [`GiveUpSpec::lifted`]). Allocates only for the reason of a candidate given up.
+    /// task DoF still below the give-up minimum, or with a body that must stay down lifted or slid
+    /// (see [`GiveUpSpec::lifted`]). Allocates only for the reason of a candidate given up.
     pub fn hopeless(&self, model: &Model, state: &SimState) -> Option<String> {
         let g = self.spec.give_up.as_ref()?;
         if state.time >= g.time && state.q[self.task_dof] < g.min {
