@@ -430,15 +430,13 @@ struct Lifted {
     start_time: f64,
     /// The body origin's position (m) at the first step.
     start: Option<Vector3<f64>>,
-    /// The body origin's position (m) now.
-    now: Vector3<f64>,
 }
 
 impl Lifted {
-    /// What the body has done that gives the candidate up, if anything: "lifted more than h m"
-    /// or "slid more than s m".
-    fn breach(&self) -> Option<String> {
-        let d = self.now - self.start?;
+    /// What the body, its origin now at `position` (m), has done that gives the candidate up, if
+    /// anything: "lifted more than h m" or "slid more than s m".
+    fn breach(&self, position: Vector3<f64>) -> Option<String> {
+        let d = position - self.start?;
         if d.y > self.height {
             return Some(format!("lifted more than {} m", self.height));
         }
@@ -592,7 +590,6 @@ impl Measures {
                     slide: l.slide,
                     start_time: l.start_time,
                     start: None,
-                    now: Vector3::zeros(),
                 })
             })
             .collect::<Result<Vec<_>, ObjectiveError>>()?;
@@ -795,9 +792,8 @@ impl Measures {
             f.horizontal += ((p.x - x0).hypot(p.z - z0) - f.horizontal_allowance).max(0.0) * dt;
         }
         for l in &mut self.lifted {
-            let p = state.body_poses[l.body].translation.vector;
-            l.start.get_or_insert(p);
-            l.now = p;
+            l.start
+                .get_or_insert(state.body_poses[l.body].translation.vector);
         }
     }
 
@@ -902,12 +898,13 @@ impl Measures {
             .iter()
             .filter(|l| state.time >= l.start_time)
             .find_map(|l| {
-                l.breach().map(|what| {
-                    format!(
-                        "given up at t = {:.3} s ({} {what})",
-                        state.time, model.bodies[l.body].name
-                    )
-                })
+                l.breach(state.body_poses[l.body].translation.vector)
+                    .map(|what| {
+                        format!(
+                            "given up at t = {:.3} s ({} {what})",
+                            state.time, model.bodies[l.body].name
+                        )
+                    })
             })
     }
 
