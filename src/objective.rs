@@ -151,6 +151,28 @@ pub struct GiveUpSpec {
     /// and pays the fall term for the time it loses; none (the default) checks no body.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub lifted: Vec<LiftedSpec>,
+    /// A sideways band the whole-body centre of mass must stay in (a search aid, not a thesis
+    /// term): a candidate whose centre of mass leaves it is given up, so that a rise tipping over
+    /// one leg pays the fall term for the time it loses instead of a graded penalty it could
+    /// lower by ending sooner; none (the default) checks nothing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub com_sideways: Option<ComSidewaysSpec>,
+}
+
+/// The sideways band of [`GiveUpSpec::com_sideways`]: the candidate is given up once, at or
+/// after `start_time`, the whole-body centre of mass is more than `half_width` sideways (along z,
+/// the intact side positive) from the mean of the `bodies`' origins at the first step.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComSidewaysSpec {
+    /// Bodies whose origins' mean at the first step is the band's centre (both calcanei: the
+    /// middle of the feet as the scenario placed them).
+    pub bodies: Vec<String>,
+    /// Half the band's width (m).
+    pub half_width: f64,
+    /// Checked from this time (s).
+    #[serde(default)]
+    pub start_time: f64,
 }
 
 /// A body that must stay down (see [`GiveUpSpec::lifted`]): the candidate is given up once,
@@ -373,6 +395,7 @@ pub struct Measures {
     ranges: Vec<Range>,
     feet: Vec<Foot>,
     lifted: Vec<Lifted>,
+    com_sideways: Option<ComSideways>,
     seat: Option<SeatLoad>,
     shares: Vec<LoadShare>,
     com_terms: Vec<ComOverFeet>,
@@ -444,6 +467,16 @@ impl Lifted {
             .filter(|&s| d.x.hypot(d.z) > s)
             .map(|s| format!("slid more than {s} m"))
     }
+}
+
+/// A resolved sideways band (see [`GiveUpSpec::com_sideways`]).
+#[derive(Debug, Clone)]
+struct ComSideways {
+    bodies: Vec<usize>,
+    half_width: f64,
+    start_time: f64,
+    /// The band's centre (m, z) from the bodies' origins at the first step.
+    centre: Option<f64>,
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -593,6 +626,38 @@ impl Measures {
                 })
             })
             .collect::<Result<Vec<_>, ObjectiveError>>()?;
+        let com_sideways = spec
+            .give_up
+            .as_ref()
+            .and_then(|g| g.com_sideways.as_ref())
+            .map(|c| {
+                if !(c.half_width.is_finite() && c.half_width > 0.0) {
+                    return Err(ObjectiveError(format!(
+                        "give_up.com_sideways: half_width {} m must be above 0",
+                        c.half_width
+                    )));
+                }
+                if c.bodies.is_empty() {
+                    return Err(ObjectiveError(
+                        "give_up.com_sideways: no bodies to centre the band on".into(),
+                    ));
+                }
+                Ok(ComSideways {
+                    bodies: c
+                        .bodies
+                        .iter()
+                        .map(|b| {
+                            model.body_index(b).ok_or_else(|| {
+                                ObjectiveError(format!("give_up.com_sideways: unknown body `{b}`"))
+                            })
+                        })
+                        .collect::<Result<_, _>>()?,
+                    half_width: c.half_width,
+                    start_time: c.start_time,
+                    centre: None,
+                })
+            })
+            .transpose()?;
         let seat = spec
             .seat_load
             .as_ref()
@@ -688,6 +753,7 @@ impl Measures {
             ranges,
             feet,
             lifted,
+            com_sideways,
             seat,
             shares,
             com_terms,
@@ -795,6 +861,9 @@ impl Measures {
             l.start
                 .get_or_insert(state.body_poses[l.body].translation.vector);
         }
+        if let Some(c) = self.com_sideways.as_mut().filter(|c| c.centre.is_none()) {
+            c.centre = Some((state.com - state.com_relative_to(&c.bodies).0).z);
+        }
     }
 
     /// A lower bound of the final score, from the state so far: every term's accumulated penalty
@@ -884,8 +953,9 @@ impl Measures {
     }
 
     /// Why the candidate should be given up, if it should: at or after the give-up time with the
-    /// task DoF still below the give-up minimum, or with a body that must stay down lifted or slid
-    /// (see [`GiveUpSpec::lifted`]). Allocates only for the reason of a candidate given up.
+    /// task DoF still below the give-up minimum, with a body that must stay down lifted or slid
+    /// (see [`GiveUpSpec::lifted`]), or with the centre of mass out of its sideways band (see
+    /// [`GiveUpSpec::com_sideways`]). Allocates only for the reason of a candidate given up.
     pub fn hopeless(&self, model: &Model, state: &SimState) -> Option<String> {
         let g = self.spec.give_up.as_ref()?;
         if state.time >= g.time && state.q[self.task_dof] < g.min {
@@ -894,7 +964,8 @@ impl Measures {
                 state.time
             ));
         }
-        self.lifted
+        let lifted = self
+            .lifted
             .iter()
             .filter(|l| state.time >= l.start_time)
             .find_map(|l| {
@@ -905,7 +976,18 @@ impl Measures {
                             state.time, model.bodies[l.body].name
                         )
                     })
+            });
+        lifted.or_else(|| {
+            let c = self.com_sideways.as_ref()?;
+            let sideways = state.com.z - c.centre?;
+            (state.time >= c.start_time && sideways.abs() > c.half_width).then(|| {
+                format!(
+                    "given up at t = {:.3} s (centre of mass {sideways:.3} m sideways, beyond \
+                     {} m)",
+                    state.time, c.half_width
+                )
             })
+        })
     }
 
     /// Whether the COM has fallen below the fall fraction of `initial_com_height`.

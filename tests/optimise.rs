@@ -892,6 +892,7 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
             slide: None,
             start_time: 0.5,
         }],
+        com_sideways: None,
     });
     let foot = m.body_index("calcn_l").unwrap();
     let mut measures = Measures::new(&o, &m).unwrap();
@@ -971,6 +972,93 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
     let lifted = &s.spec.objective.give_up.as_ref().unwrap().lifted;
     let read = (lifted[0].height, lifted[0].slide, lifted[0].start_time);
     assert_eq!(read, (0.03, Some(0.05), 0.0));
+}
+
+#[test]
+fn a_centre_of_mass_out_of_its_sideways_band_gives_the_candidate_up_from_its_start_time() {
+    use sts_opt::objective::{ComSidewaysSpec, GiveUpSpec};
+    let m = common::model("scenarios/models/baseline.ron");
+    let mut o = objective();
+    o.give_up = Some(GiveUpSpec {
+        time: 10.0,
+        min: 0.0,
+        lifted: Vec::new(),
+        com_sideways: Some(ComSidewaysSpec {
+            bodies: vec!["calcn_r".into(), "calcn_l".into()],
+            half_width: 0.05,
+            start_time: 1.0,
+        }),
+    });
+    let (right, left) = (
+        m.body_index("calcn_r").unwrap(),
+        m.body_index("calcn_l").unwrap(),
+    );
+    let mut s = SimState::new(&m);
+    let centre = (s.body_poses[right].translation.z + s.body_poses[left].translation.z) / 2.0;
+    // The centre of mass's sideways distance from the feet's starting midpoint (m) at each time
+    // (s): 10 cm before the check starts, 3 cm after it, then 6 cm to the prosthetic side from
+    // 1.4 s. The feet move with the centre of mass, to show that the band stays where it began.
+    let sideways = |t: f64| match t {
+        t if t < 0.5 => 0.0,
+        t if t < 1.0 => 0.1,
+        t if t < 1.4 => 0.03,
+        _ => -0.06,
+    };
+    let (right_z, left_z) = (
+        s.body_poses[right].translation.z,
+        s.body_poses[left].translation.z,
+    );
+    let mut measures = Measures::new(&o, &m).unwrap();
+    let mut given_up = None;
+    for k in 0..=2000 {
+        s.time = k as f64 * 1e-3;
+        let d = sideways(s.time);
+        s.com.z = centre + d;
+        s.body_poses[right].translation.z = right_z + d;
+        s.body_poses[left].translation.z = left_z + d;
+        measures.update(&m, &s, 1e-3);
+        if let Some(reason) = measures.hopeless(&m, &s) {
+            given_up = Some((s.time, reason));
+            break;
+        }
+    }
+    let (t, reason) = given_up.expect("the centre of mass was never given up");
+    assert!((t - 1.4).abs() < 1e-9, "given up at {t} s");
+    assert!(
+        reason.contains("centre of mass -0.060 m sideways, beyond 0.05 m"),
+        "{reason}"
+    );
+    // Bodies the model lacks, no bodies and a half-width that is not above zero are refused.
+    let refused = |edit: &dyn Fn(&mut ComSidewaysSpec)| {
+        let mut bad = o.clone();
+        edit(bad.give_up.as_mut().unwrap().com_sideways.as_mut().unwrap());
+        Measures::new(&bad, &m).err().unwrap().to_string()
+    };
+    let e = refused(&|c| c.bodies[1] = "calcn_x".into());
+    assert!(e.contains("unknown body `calcn_x`"), "{e}");
+    let e = refused(&|c| c.bodies.clear());
+    assert!(e.contains("no bodies"), "{e}");
+    let e = refused(&|c| c.half_width = 0.0);
+    assert!(e.contains("half_width 0 m"), "{e}");
+    // A scenario writes the band under `give_up`.
+    let s = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &[
+            r#"objective.give_up.com_sideways=Some((bodies: ["calcn_r", "calcn_l"], half_width: 0.06, start_time: 1.2))"#
+                .to_string(),
+        ],
+    )
+    .unwrap();
+    let band = s
+        .spec
+        .objective
+        .give_up
+        .as_ref()
+        .unwrap()
+        .com_sideways
+        .as_ref()
+        .unwrap();
+    assert_eq!((band.half_width, band.start_time), (0.06, 1.2));
 }
 
 #[test]
