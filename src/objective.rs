@@ -157,6 +157,27 @@ pub struct GiveUpSpec {
     /// lower by ending sooner; none (the default) checks nothing.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub com_sideways: Option<ComSidewaysSpec>,
+    /// How far behind the feet the whole-body centre of mass may be (a search aid, not a thesis
+    /// term): a candidate whose centre of mass falls further back is given up, so that a rise
+    /// that never brings the body over its feet pays the fall term for the time it loses; none
+    /// (the default) checks nothing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub com_behind: Option<ComBehindSpec>,
+}
+
+/// The fore-aft limit of [`GiveUpSpec::com_behind`]: the candidate is given up once, at or after
+/// `start_time`, the whole-body centre of mass is more than `distance` behind (along −x) the
+/// mean of the `bodies`' origins at the same step.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComBehindSpec {
+    /// Bodies whose origins' mean the centre of mass is measured from (both calcanei: the heels).
+    pub bodies: Vec<String>,
+    /// The furthest the centre of mass may be behind them (m).
+    pub distance: f64,
+    /// Checked from this time (s).
+    #[serde(default)]
+    pub start_time: f64,
 }
 
 /// The sideways band of [`GiveUpSpec::com_sideways`]: the candidate is given up once, at or
@@ -396,6 +417,7 @@ pub struct Measures {
     feet: Vec<Foot>,
     lifted: Vec<Lifted>,
     com_sideways: Option<ComSideways>,
+    com_behind: Option<ComBehind>,
     seat: Option<SeatLoad>,
     shares: Vec<LoadShare>,
     com_terms: Vec<ComOverFeet>,
@@ -477,6 +499,14 @@ struct ComSideways {
     start_time: f64,
     /// The band's centre (m, z) from the bodies' origins at the first step.
     centre: Option<f64>,
+}
+
+/// A resolved fore-aft limit (see [`GiveUpSpec::com_behind`]).
+#[derive(Debug, Clone)]
+struct ComBehind {
+    bodies: Vec<usize>,
+    distance: f64,
+    start_time: f64,
 }
 
 /// A resolved foot-displacement term and its accumulators.
@@ -637,24 +667,29 @@ impl Measures {
                         c.half_width
                     )));
                 }
-                if c.bodies.is_empty() {
-                    return Err(ObjectiveError(
-                        "give_up.com_sideways: no bodies to centre the band on".into(),
-                    ));
-                }
                 Ok(ComSideways {
-                    bodies: c
-                        .bodies
-                        .iter()
-                        .map(|b| {
-                            model.body_index(b).ok_or_else(|| {
-                                ObjectiveError(format!("give_up.com_sideways: unknown body `{b}`"))
-                            })
-                        })
-                        .collect::<Result<_, _>>()?,
+                    bodies: give_up_bodies(model, "com_sideways", &c.bodies)?,
                     half_width: c.half_width,
                     start_time: c.start_time,
                     centre: None,
+                })
+            })
+            .transpose()?;
+        let com_behind = spec
+            .give_up
+            .as_ref()
+            .and_then(|g| g.com_behind.as_ref())
+            .map(|c| {
+                if !(c.distance.is_finite() && c.distance >= 0.0) {
+                    return Err(ObjectiveError(format!(
+                        "give_up.com_behind: distance {} m must be 0 or more",
+                        c.distance
+                    )));
+                }
+                Ok(ComBehind {
+                    bodies: give_up_bodies(model, "com_behind", &c.bodies)?,
+                    distance: c.distance,
+                    start_time: c.start_time,
                 })
             })
             .transpose()?;
@@ -754,6 +789,7 @@ impl Measures {
             feet,
             lifted,
             com_sideways,
+            com_behind,
             seat,
             shares,
             com_terms,
@@ -954,8 +990,8 @@ impl Measures {
 
     /// Why the candidate should be given up, if it should: at or after the give-up time with the
     /// task DoF still below the give-up minimum, with a body that must stay down lifted or slid
-    /// (see [`GiveUpSpec::lifted`]), or with the centre of mass out of its sideways band (see
-    /// [`GiveUpSpec::com_sideways`]). Allocates only for the reason of a candidate given up.
+    /// (see [`GiveUpSpec::lifted`]), with the centre of mass out of its sideways band (see
+    /// [`GiveUpSpec::com_sideways`]) or too far behind the feet (see [`GiveUpSpec::com_behind`]). Allocates only for the reason of a candidate given up.
     pub fn hopeless(&self, model: &Model, state: &SimState) -> Option<String> {
         let g = self.spec.give_up.as_ref()?;
         if state.time >= g.time && state.q[self.task_dof] < g.min {
@@ -977,17 +1013,29 @@ impl Measures {
                         )
                     })
             });
-        lifted.or_else(|| {
-            let c = self.com_sideways.as_ref()?;
-            let sideways = state.com.z - c.centre?;
-            (state.time >= c.start_time && sideways.abs() > c.half_width).then(|| {
-                format!(
-                    "given up at t = {:.3} s (centre of mass {sideways:.3} m sideways, beyond \
-                     {} m)",
-                    state.time, c.half_width
-                )
+        lifted
+            .or_else(|| {
+                let c = self.com_sideways.as_ref()?;
+                let sideways = state.com.z - c.centre?;
+                (state.time >= c.start_time && sideways.abs() > c.half_width).then(|| {
+                    format!(
+                        "given up at t = {:.3} s (centre of mass {sideways:.3} m sideways, beyond \
+                         {} m)",
+                        state.time, c.half_width
+                    )
+                })
             })
-        })
+            .or_else(|| {
+                let c = self.com_behind.as_ref()?;
+                let behind = -state.com_relative_to(&c.bodies).0.x;
+                (state.time >= c.start_time && behind > c.distance).then(|| {
+                    format!(
+                        "given up at t = {:.3} s (centre of mass {behind:.3} m behind the feet, \
+                         beyond {} m)",
+                        state.time, c.distance
+                    )
+                })
+            })
     }
 
     /// Whether the COM has fallen below the fall fraction of `initial_com_height`.
@@ -1127,4 +1175,26 @@ impl Measures {
             also_scored: Vec::new(),
         }
     }
+}
+
+/// The model's indices of a give-up rule's bodies (`rule` names the rule in messages): refuses
+/// an empty list and names an unknown body.
+fn give_up_bodies(
+    model: &Model,
+    rule: &str,
+    names: &[String],
+) -> Result<Vec<usize>, ObjectiveError> {
+    if names.is_empty() {
+        return Err(ObjectiveError(format!(
+            "give_up.{rule}: no bodies to measure the centre of mass from"
+        )));
+    }
+    names
+        .iter()
+        .map(|b| {
+            model
+                .body_index(b)
+                .ok_or_else(|| ObjectiveError(format!("give_up.{rule}: unknown body `{b}`")))
+        })
+        .collect()
 }

@@ -893,6 +893,7 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
             start_time: 0.5,
         }],
         com_sideways: None,
+        com_behind: None,
     });
     let foot = m.body_index("calcn_l").unwrap();
     let mut measures = Measures::new(&o, &m).unwrap();
@@ -988,6 +989,7 @@ fn a_centre_of_mass_out_of_its_sideways_band_gives_the_candidate_up_from_its_sta
             half_width: 0.05,
             start_time: 1.0,
         }),
+        com_behind: None,
     });
     let (right, left) = (
         m.body_index("calcn_r").unwrap(),
@@ -1059,6 +1061,95 @@ fn a_centre_of_mass_out_of_its_sideways_band_gives_the_candidate_up_from_its_sta
         .as_ref()
         .unwrap();
     assert_eq!((band.half_width, band.start_time), (0.06, 1.2));
+}
+
+#[test]
+fn a_centre_of_mass_too_far_behind_the_feet_gives_the_candidate_up_from_its_start_time() {
+    use sts_opt::objective::{ComBehindSpec, GiveUpSpec};
+    let m = common::model("scenarios/models/baseline.ron");
+    let mut o = objective();
+    o.give_up = Some(GiveUpSpec {
+        time: 10.0,
+        min: 0.0,
+        lifted: Vec::new(),
+        com_sideways: None,
+        com_behind: Some(ComBehindSpec {
+            bodies: vec!["calcn_r".into(), "calcn_l".into()],
+            distance: 0.15,
+            start_time: 1.5,
+        }),
+    });
+    let (right, left) = (
+        m.body_index("calcn_r").unwrap(),
+        m.body_index("calcn_l").unwrap(),
+    );
+    let mut s = SimState::new(&m);
+    let (right_x, left_x) = (
+        s.body_poses[right].translation.x,
+        s.body_poses[left].translation.x,
+    );
+    // The centre of mass's distance behind the heels' mean (m) at each time (s): 30 cm before
+    // the check starts, 10 cm after it, then 16 cm from 1.8 s. The feet move 5 cm forward from
+    // 1.7 s with the centre of mass 10 cm behind their new place, to show that the distance is
+    // measured from where they are, not from where they were placed.
+    let behind = |t: f64| match t {
+        t if t < 1.5 => (0.3, 0.0),
+        t if t < 1.7 => (0.1, 0.0),
+        t if t < 1.8 => (0.1, 0.05),
+        _ => (0.16, 0.05),
+    };
+    let mut measures = Measures::new(&o, &m).unwrap();
+    let mut given_up = None;
+    for k in 0..=2500 {
+        s.time = k as f64 * 1e-3;
+        let (d, forward) = behind(s.time);
+        s.body_poses[right].translation.x = right_x + forward;
+        s.body_poses[left].translation.x = left_x + forward;
+        s.com.x = (right_x + left_x) / 2.0 + forward - d;
+        measures.update(&m, &s, 1e-3);
+        if let Some(reason) = measures.hopeless(&m, &s) {
+            given_up = Some((s.time, reason));
+            break;
+        }
+    }
+    let (t, reason) = given_up.expect("the centre of mass was never given up");
+    assert!((t - 1.8).abs() < 1e-9, "given up at {t} s");
+    assert!(
+        reason.contains("centre of mass 0.160 m behind the feet, beyond 0.15 m"),
+        "{reason}"
+    );
+    let refused = |edit: &dyn Fn(&mut ComBehindSpec)| {
+        let mut bad = o.clone();
+        edit(bad.give_up.as_mut().unwrap().com_behind.as_mut().unwrap());
+        Measures::new(&bad, &m).err().unwrap().to_string()
+    };
+    let e = refused(&|c| c.bodies[0] = "calcn_x".into());
+    assert!(
+        e.contains("give_up.com_behind: unknown body `calcn_x`"),
+        "{e}"
+    );
+    let e = refused(&|c| c.bodies.clear());
+    assert!(e.contains("give_up.com_behind: no bodies"), "{e}");
+    let e = refused(&|c| c.distance = -0.1);
+    assert!(e.contains("distance -0.1 m"), "{e}");
+    let s = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &[
+            r#"objective.give_up.com_behind=Some((bodies: ["calcn_r", "calcn_l"], distance: 0.2))"#
+                .to_string(),
+        ],
+    )
+    .unwrap();
+    let limit = s
+        .spec
+        .objective
+        .give_up
+        .as_ref()
+        .unwrap()
+        .com_behind
+        .as_ref()
+        .unwrap();
+    assert_eq!((limit.distance, limit.start_time), (0.2, 0.0));
 }
 
 #[test]
