@@ -878,6 +878,26 @@ fn objective_terms_on_synthetic_trajectories() {
     assert!((term(&gave_up, "fall") - 0.5).abs() < 1e-12);
 }
 
+/// Steps `measures` through `steps` millisecond samples of a state that `pose` sets at each time
+/// (s), and returns the first time and reason a give-up rule fired, if one did.
+fn first_give_up(
+    m: &sts_opt::model::Model,
+    measures: &mut Measures,
+    s: &mut SimState,
+    steps: usize,
+    mut pose: impl FnMut(&mut SimState, f64),
+) -> Option<(f64, String)> {
+    for k in 0..=steps {
+        s.time = k as f64 * 1e-3;
+        pose(s, s.time);
+        measures.update(m, s, 1e-3);
+        if let Some(reason) = measures.hopeless(m, s) {
+            return Some((s.time, reason));
+        }
+    }
+    None
+}
+
 #[test]
 fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
     use sts_opt::objective::{GiveUpSpec, LiftedSpec};
@@ -907,17 +927,10 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
         t if t < 1.2 => 0.015,
         _ => 0.025,
     };
-    let mut given_up = None;
-    for k in 0..=2000 {
-        s.time = k as f64 * 1e-3;
-        s.body_poses[foot].translation.vector = start + nalgebra::Vector3::y() * rise(s.time);
-        measures.update(&m, &s, 1e-3);
-        if let Some(reason) = measures.hopeless(&m, &s) {
-            given_up = Some((s.time, reason));
-            break;
-        }
-    }
-    let (t, reason) = given_up.expect("the lifted foot was never given up");
+    let (t, reason) = first_give_up(&m, &mut measures, &mut s, 2000, |s, t| {
+        s.body_poses[foot].translation.vector = start + nalgebra::Vector3::y() * rise(t);
+    })
+    .expect("the lifted foot was never given up");
     assert!((t - 1.2).abs() < 1e-9, "given up at {t} s");
     assert!(reason.contains("calcn_l lifted"), "{reason}");
     // A foot moved 5 cm along the ground (3-4-5 split between x and z) from 1 s is not lifted;
@@ -927,17 +940,11 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
         o.give_up.as_mut().unwrap().lifted[0].slide = slide;
         let mut measures = Measures::new(&o, &m).unwrap();
         let mut s = SimState::new(&m);
-        for k in 0..=2000 {
-            s.time = k as f64 * 1e-3;
-            let moved = if s.time < 1.0 { 0.0 } else { 0.01 };
+        first_give_up(&m, &mut measures, &mut s, 2000, |s, t| {
+            let moved = if t < 1.0 { 0.0 } else { 0.01 };
             s.body_poses[foot].translation.vector =
                 start + nalgebra::Vector3::new(3.0 * moved, 0.0, 4.0 * moved);
-            measures.update(&m, &s, 1e-3);
-            if let Some(reason) = measures.hopeless(&m, &s) {
-                return Some((s.time, reason));
-            }
-        }
-        None
+        })
     };
     assert_eq!(slid(None), None);
     assert_eq!(slid(Some(0.06)), None);
@@ -1011,20 +1018,13 @@ fn a_centre_of_mass_out_of_its_sideways_band_gives_the_candidate_up_from_its_sta
         s.body_poses[left].translation.z,
     );
     let mut measures = Measures::new(&o, &m).unwrap();
-    let mut given_up = None;
-    for k in 0..=2000 {
-        s.time = k as f64 * 1e-3;
-        let d = sideways(s.time);
+    let (t, reason) = first_give_up(&m, &mut measures, &mut s, 2000, |s, t| {
+        let d = sideways(t);
         s.com.z = centre + d;
         s.body_poses[right].translation.z = right_z + d;
         s.body_poses[left].translation.z = left_z + d;
-        measures.update(&m, &s, 1e-3);
-        if let Some(reason) = measures.hopeless(&m, &s) {
-            given_up = Some((s.time, reason));
-            break;
-        }
-    }
-    let (t, reason) = given_up.expect("the centre of mass was never given up");
+    })
+    .expect("the centre of mass was never given up");
     assert!((t - 1.4).abs() < 1e-9, "given up at {t} s");
     assert!(
         reason.contains("centre of mass -0.060 m sideways, beyond 0.05 m"),
@@ -1099,20 +1099,13 @@ fn a_centre_of_mass_too_far_behind_the_feet_gives_the_candidate_up_from_its_star
         _ => (0.16, 0.05),
     };
     let mut measures = Measures::new(&o, &m).unwrap();
-    let mut given_up = None;
-    for k in 0..=2500 {
-        s.time = k as f64 * 1e-3;
-        let (d, forward) = behind(s.time);
+    let (t, reason) = first_give_up(&m, &mut measures, &mut s, 2500, |s, t| {
+        let (d, forward) = behind(t);
         s.body_poses[right].translation.x = right_x + forward;
         s.body_poses[left].translation.x = left_x + forward;
         s.com.x = (right_x + left_x) / 2.0 + forward - d;
-        measures.update(&m, &s, 1e-3);
-        if let Some(reason) = measures.hopeless(&m, &s) {
-            given_up = Some((s.time, reason));
-            break;
-        }
-    }
-    let (t, reason) = given_up.expect("the centre of mass was never given up");
+    })
+    .expect("the centre of mass was never given up");
     assert!((t - 1.8).abs() < 1e-9, "given up at {t} s");
     assert!(
         reason.contains("centre of mass 0.160 m behind the feet, beyond 0.15 m"),
