@@ -898,6 +898,27 @@ fn first_give_up(
     None
 }
 
+/// The error `Measures::new` gives for `o` with its give-up rules changed by `edit`.
+fn give_up_refusal(
+    o: &ObjectiveSpec,
+    m: &sts_opt::model::Model,
+    edit: impl Fn(&mut sts_opt::objective::GiveUpSpec),
+) -> String {
+    let mut bad = o.clone();
+    edit(bad.give_up.as_mut().unwrap());
+    Measures::new(&bad, m).err().unwrap().to_string()
+}
+
+/// The give-up rules of the baseline scenario with `setting` (an override) applied.
+fn give_up_in_scenario(setting: &str) -> sts_opt::objective::GiveUpSpec {
+    let s = load_scenario(
+        &common::path("scenarios/baseline.ron"),
+        &[setting.to_string()],
+    )
+    .unwrap();
+    s.spec.objective.give_up.unwrap()
+}
+
 #[test]
 fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
     use sts_opt::objective::{GiveUpSpec, LiftedSpec};
@@ -1032,9 +1053,7 @@ fn a_centre_of_mass_out_of_its_sideways_band_gives_the_candidate_up_from_its_sta
     );
     // Bodies the model lacks, no bodies and a half-width that is not above zero are refused.
     let refused = |edit: &dyn Fn(&mut ComSidewaysSpec)| {
-        let mut bad = o.clone();
-        edit(bad.give_up.as_mut().unwrap().com_sideways.as_mut().unwrap());
-        Measures::new(&bad, &m).err().unwrap().to_string()
+        give_up_refusal(&o, &m, |g| edit(g.com_sideways.as_mut().unwrap()))
     };
     let e = refused(&|c| c.bodies[1] = "calcn_x".into());
     assert!(e.contains("unknown body `calcn_x`"), "{e}");
@@ -1043,23 +1062,11 @@ fn a_centre_of_mass_out_of_its_sideways_band_gives_the_candidate_up_from_its_sta
     let e = refused(&|c| c.half_width = 0.0);
     assert!(e.contains("half_width 0 m"), "{e}");
     // A scenario writes the band under `give_up`.
-    let s = load_scenario(
-        &common::path("scenarios/baseline.ron"),
-        &[
-            r#"objective.give_up.com_sideways=Some((bodies: ["calcn_r", "calcn_l"], half_width: 0.06, start_time: 1.2))"#
-                .to_string(),
-        ],
+    let band = give_up_in_scenario(
+        r#"objective.give_up.com_sideways=Some((bodies: ["calcn_r", "calcn_l"], half_width: 0.06, start_time: 1.2))"#,
     )
+    .com_sideways
     .unwrap();
-    let band = s
-        .spec
-        .objective
-        .give_up
-        .as_ref()
-        .unwrap()
-        .com_sideways
-        .as_ref()
-        .unwrap();
     assert_eq!((band.half_width, band.start_time), (0.06, 1.2));
 }
 
@@ -1112,9 +1119,7 @@ fn a_centre_of_mass_too_far_behind_the_feet_gives_the_candidate_up_from_its_star
         "{reason}"
     );
     let refused = |edit: &dyn Fn(&mut ComBehindSpec)| {
-        let mut bad = o.clone();
-        edit(bad.give_up.as_mut().unwrap().com_behind.as_mut().unwrap());
-        Measures::new(&bad, &m).err().unwrap().to_string()
+        give_up_refusal(&o, &m, |g| edit(g.com_behind.as_mut().unwrap()))
     };
     let e = refused(&|c| c.bodies[0] = "calcn_x".into());
     assert!(
@@ -1125,23 +1130,11 @@ fn a_centre_of_mass_too_far_behind_the_feet_gives_the_candidate_up_from_its_star
     assert!(e.contains("give_up.com_behind: no bodies"), "{e}");
     let e = refused(&|c| c.distance = -0.1);
     assert!(e.contains("distance -0.1 m"), "{e}");
-    let s = load_scenario(
-        &common::path("scenarios/baseline.ron"),
-        &[
-            r#"objective.give_up.com_behind=Some((bodies: ["calcn_r", "calcn_l"], distance: 0.2))"#
-                .to_string(),
-        ],
+    let limit = give_up_in_scenario(
+        r#"objective.give_up.com_behind=Some((bodies: ["calcn_r", "calcn_l"], distance: 0.2))"#,
     )
+    .com_behind
     .unwrap();
-    let limit = s
-        .spec
-        .objective
-        .give_up
-        .as_ref()
-        .unwrap()
-        .com_behind
-        .as_ref()
-        .unwrap();
     assert_eq!((limit.distance, limit.start_time), (0.2, 0.0));
 }
 
