@@ -646,9 +646,7 @@ impl Measures {
                     }
                 }
                 Ok(Lifted {
-                    body: model.body_index(&l.body).ok_or_else(|| {
-                        ObjectiveError(format!("give_up.lifted: unknown body `{}`", l.body))
-                    })?,
+                    body: give_up_bodies(model, "lifted", std::slice::from_ref(&l.body))?[0],
                     height: l.height,
                     slide: l.slide,
                     start_time: l.start_time,
@@ -991,7 +989,8 @@ impl Measures {
     /// Why the candidate should be given up, if it should: at or after the give-up time with the
     /// task DoF still below the give-up minimum, with a body that must stay down lifted or slid
     /// (see [`GiveUpSpec::lifted`]), with the centre of mass out of its sideways band (see
-    /// [`GiveUpSpec::com_sideways`]) or too far behind the feet (see [`GiveUpSpec::com_behind`]). Allocates only for the reason of a candidate given up.
+    /// [`GiveUpSpec::com_sideways`]) or too far behind the feet (see [`GiveUpSpec::com_behind`]).
+    /// Allocates only for the reason of a candidate given up.
     pub fn hopeless(&self, model: &Model, state: &SimState) -> Option<String> {
         let g = self.spec.give_up.as_ref()?;
         if state.time >= g.time && state.q[self.task_dof] < g.min {

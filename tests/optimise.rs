@@ -972,33 +972,21 @@ fn a_lifted_foot_gives_the_candidate_up_from_its_start_time() {
     let (t, reason) = slid(Some(0.04)).expect("the slid foot was never given up");
     assert!((t - 1.0).abs() < 1e-9, "given up at {t} s");
     assert!(reason.contains("calcn_l slid more than 0.04 m"), "{reason}");
-    // A body the model lacks and a height that is not above zero are refused, naming them.
-    let mut bad = o.clone();
-    bad.give_up.as_mut().unwrap().lifted[0].body = "calcn_x".into();
-    let e = Measures::new(&bad, &m).err().unwrap().to_string();
+    // A body the model lacks and a height or slide that is not above zero are refused, naming
+    // them.
+    let refused =
+        |edit: &dyn Fn(&mut LiftedSpec)| give_up_refusal(&o, &m, |g| edit(&mut g.lifted[0]));
+    let e = refused(&|l| l.body = "calcn_x".into());
     assert!(e.contains("calcn_x"), "{e}");
-    bad.give_up.as_mut().unwrap().lifted[0] = LiftedSpec {
-        body: "calcn_l".into(),
-        height: 0.0,
-        slide: None,
-        start_time: 0.0,
-    };
-    let e = Measures::new(&bad, &m).err().unwrap().to_string();
+    let e = refused(&|l| l.height = 0.0);
     assert!(e.contains("height 0 m"), "{e}");
-    bad.give_up.as_mut().unwrap().lifted[0].height = 0.02;
-    bad.give_up.as_mut().unwrap().lifted[0].slide = Some(-0.01);
-    let e = Measures::new(&bad, &m).err().unwrap().to_string();
+    let e = refused(&|l| l.slide = Some(-0.01));
     assert!(e.contains("slide -0.01 m"), "{e}");
     // A scenario writes the rule as a list under `give_up`.
-    let s = load_scenario(
-        &common::path("scenarios/baseline.ron"),
-        &[
-            r#"objective.give_up.lifted=[(body: "calcn_l", height: 0.03, slide: 0.05)]"#
-                .to_string(),
-        ],
+    let lifted = give_up_in_scenario(
+        r#"objective.give_up.lifted=[(body: "calcn_l", height: 0.03, slide: 0.05)]"#,
     )
-    .unwrap();
-    let lifted = &s.spec.objective.give_up.as_ref().unwrap().lifted;
+    .lifted;
     let read = (lifted[0].height, lifted[0].slide, lifted[0].start_time);
     assert_eq!(read, (0.03, Some(0.05), 0.0));
 }
