@@ -195,6 +195,9 @@ pub struct PassiveJointFit {
     pub stiffness: f64,
     /// Damping c (Nm·s/rad).
     pub damping: f64,
+    /// Rest angle q₀ the fit assumed (rad; the model's, not fitted).
+    #[serde(default)]
+    pub rest_angle: f64,
 }
 
 /// Least-squares fit of τ = −k (q − q₀) − c q̇ to each passive joint's recorded torque
@@ -225,6 +228,7 @@ pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFi
             dof: name.clone(),
             stiffness: (at * bb - bt * ab) / det,
             damping: (bt * aa - at * ab) / det,
+            rest_angle: pj.rest_angle,
         });
     }
     Ok(fits)

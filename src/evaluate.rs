@@ -3,9 +3,10 @@
 //! its `also_scored_on` models, whose scores it combines: their mean or the worst).
 //! Deterministic: the same vector always gives the bitwise same score.
 
+use crate::model::Model;
 use crate::objective::{End, Measures, Score};
 use crate::output::{Table, record_row, trajectory_labels};
-use crate::scenario::{Combine, Scenario};
+use crate::scenario::{Combine, ProsthesisBinding, Scenario};
 use crate::sim::Simulation;
 
 /// Evaluates parameter vectors of one scenario; holds the settled template simulations.
@@ -39,6 +40,33 @@ pub const CUT_CHECK_INTERVAL: f64 = 0.01;
 
 /// Nm/deg → Nm/rad (and Nm·s/deg → Nm·s/rad).
 pub const PER_DEG_TO_PER_RAD: f64 = 180.0 / std::f64::consts::PI;
+
+/// The spring a candidate gives a prosthetic joint: stiffness (Nm/rad), damping (Nm·s/rad) and
+/// rest angle (rad; the model's own where the scenario does not free it).
+pub fn prosthesis_spring(b: &ProsthesisBinding, model: &Model, x: &[f64]) -> (f64, f64, f64) {
+    let rest_angle = b
+        .rest_angle
+        .map_or(model.passive_joints[b.passive_joint].rest_angle, |i| {
+            x[i].to_radians()
+        });
+    (
+        x[b.stiffness] * PER_DEG_TO_PER_RAD,
+        x[b.damping] * PER_DEG_TO_PER_RAD,
+        rest_angle,
+    )
+}
+
+/// The scenario's model with a candidate's prosthesis written into its passive joints: the model
+/// that candidate is simulated with, for reports and exports.
+pub fn model_with_prosthesis(s: &Scenario, x: &[f64]) -> Model {
+    let mut model = (*s.model).clone();
+    for b in &s.prosthesis {
+        let (k, c, rest_angle) = prosthesis_spring(b, &s.model, x);
+        let pj = &mut model.passive_joints[b.passive_joint];
+        (pj.stiffness, pj.damping, pj.rest_angle) = (k, c, rest_angle);
+    }
+    model
+}
 
 impl Evaluator {
     /// Settles the scenario's models once; every evaluation starts from a clone of that state.
@@ -155,11 +183,8 @@ impl Evaluator {
         }
         let mut sim = settled.simulation.clone();
         for b in &s.prosthesis {
-            sim.set_passive_joint(
-                b.passive_joint,
-                x[b.stiffness] * PER_DEG_TO_PER_RAD,
-                x[b.damping] * PER_DEG_TO_PER_RAD,
-            );
+            let (k, c, rest_angle) = prosthesis_spring(b, sim.model(), x);
+            sim.set_passive_joint(b.passive_joint, k, c, rest_angle);
         }
         let model = sim.model().clone();
         let mut controller = s.layout.bind(&model, x);

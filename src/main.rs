@@ -719,7 +719,8 @@ fn optimise(
             .map_err(|e| anyhow::anyhow!(e))?;
         let out = dir.join("report");
         let title = format!("sts-opt report: {} ({})", s.spec.name, dir.display());
-        sts_opt::report::write_report(&out, &s.model, &table, Some(&score), &history, &title, None)
+        let model = sts_opt::evaluate::model_with_prosthesis(s, &b.x);
+        sts_opt::report::write_report(&out, &model, &table, Some(&score), &history, &title, None)
             .map_err(|e| anyhow::anyhow!(e))?;
         if !json {
             println!("report: {}", out.join("report.md").display());
@@ -735,8 +736,11 @@ fn optimise(
             let thesis = sts_opt::report::thesis_prosthesis(dof).map_or(String::new(), |(k, c)| {
                 format!("; thesis {k:.4} Nm/deg, {c:.4} Nm·s/deg")
             });
+            let rest = pb
+                .rest_angle
+                .map_or(String::new(), |r| format!(", rest angle {:.2} deg", b.x[r]));
             println!(
-                "  {dof}: stiffness {:.4} Nm/deg ({:.3} Nm/rad), damping {:.4} Nm·s/deg ({:.3} Nm·s/rad){thesis}",
+                "  {dof}: stiffness {:.4} Nm/deg ({:.3} Nm/rad), damping {:.4} Nm·s/deg ({:.3} Nm·s/rad){rest}{thesis}",
                 b.x[*k],
                 b.x[*k] * deg_to_rad,
                 b.x[*c],
@@ -971,6 +975,9 @@ fn run(cli: Cli) -> Result<()> {
                     };
                     pj.stiffness = get("stiffness")? * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
                     pj.damping = get("damping")? * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+                    if spec.rest_angle.is_some() {
+                        pj.rest_angle = get("rest_angle")?.to_radians();
+                    }
                 }
             }
             // Default coordinate values: the settled seated pose our simulations start from.
@@ -1035,7 +1042,7 @@ fn run(cli: Cli) -> Result<()> {
                 Vec::new()
             };
             let title = format!("sts-opt report: {} ({})", s.spec.name, input.display());
-            let model = s.model.clone();
+            let model = sts_opt::evaluate::model_with_prosthesis(&s, &x);
             // Frames at 100 Hz.
             let interval = (0.01 / model.time_step).round().max(1.0) as u64;
             let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);

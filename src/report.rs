@@ -632,8 +632,9 @@ fn markdown(
         let _ = writeln!(
             s,
             "\n## Prosthesis\n\nStiffness and damping fitted to the recorded passive joint torque \
-             (τ = −k (q − q₀) − c q̇).\n\n| joint | stiffness (Nm/deg) | (Nm/rad) | damping (Nm·s/deg) \
-             | (Nm·s/rad) | thesis PM (Nm/deg, Nm·s/deg) |\n|---|---|---|---|---|---|"
+             (τ = −k (q − q₀) − c q̇, the rest angle q₀ the simulated one).\n\n| joint | stiffness \
+             (Nm/deg) | (Nm/rad) | damping (Nm·s/deg) | (Nm·s/rad) | q₀ (deg) | thesis PM (Nm/deg, \
+             Nm·s/deg) |\n|---|---|---|---|---|---|---|"
         );
         for f in &a.passive_joints {
             let thesis = thesis_prosthesis(&f.dof)
@@ -641,12 +642,13 @@ fn markdown(
             let per_deg_to_per_rad = crate::evaluate::PER_DEG_TO_PER_RAD;
             let _ = writeln!(
                 s,
-                "| {} | {:.4} | {:.3} | {:.4} | {:.3} | {thesis} |",
+                "| {} | {:.4} | {:.3} | {:.4} | {:.3} | {:.2} | {thesis} |",
                 f.dof,
                 f.stiffness / per_deg_to_per_rad,
                 f.stiffness,
                 f.damping / per_deg_to_per_rad,
-                f.damping
+                f.damping,
+                f.rest_angle.to_degrees()
             );
         }
     }

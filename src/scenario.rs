@@ -142,6 +142,11 @@ pub struct ProsthesisSpec {
     pub stiffness: ParamInit,
     /// Damping in Nm·s/deg.
     pub damping: ParamInit,
+    /// Rest angle in deg, the angle at which the spring gives no torque: the prosthetist's
+    /// alignment (an ankle set in dorsiflexion pushes the shank forward over the foot). Absent,
+    /// the model's passive joint keeps its own rest angle and no parameter is added.
+    #[serde(default)]
+    pub rest_angle: Option<ParamInit>,
 }
 
 /// Optimiser settings.
@@ -286,6 +291,8 @@ pub struct ProsthesisBinding {
     pub stiffness: usize,
     /// Parameter index of the damping (Nm·s/deg).
     pub damping: usize,
+    /// Parameter index of the rest angle (deg), where the scenario frees it.
+    pub rest_angle: Option<usize>,
 }
 
 /// Text to point at (a quoted name) and the message of a scenario problem.
@@ -1022,10 +1029,19 @@ fn build_parameters(
             format!("prosthesis.{}.damping", p.name),
             p.damping,
         )?;
+        let rest_angle = match p.rest_angle {
+            Some(init) => Some(add(
+                &mut space,
+                format!("prosthesis.{}.rest_angle", p.name),
+                init,
+            )?),
+            None => None,
+        };
         prosthesis.push(ProsthesisBinding {
             passive_joint: pj,
             stiffness: k,
             damping: c,
+            rest_angle,
         });
     }
     let layout = ControllerLayout {

@@ -1696,19 +1696,19 @@ fn sweep_ranges_expand_and_bad_ones_are_refused() {
 
 #[test]
 fn bound_prosthesis_parameters_reach_the_passive_joints() {
-    // A known stiffness and damping give the known torque: τ = −k·(q − q0) − c·q̇.
+    // A known stiffness, damping and rest angle give the known torque: τ = −k·(q − q0) − c·q̇.
     let s = quick("scenarios/prosthesis.ron", &[]);
     let mut sim = sts_opt::sim::Simulation::new(s.model.clone());
     let b = s.prosthesis[0];
-    let (k_deg, c_deg) = (0.5, 0.02);
+    let (k_deg, c_deg, q0) = (0.5, 0.02, 5f64.to_radians());
     let per_rad = sts_opt::evaluate::PER_DEG_TO_PER_RAD;
-    sim.set_passive_joint(b.passive_joint, k_deg * per_rad, c_deg * per_rad);
+    sim.set_passive_joint(b.passive_joint, k_deg * per_rad, c_deg * per_rad, q0);
     let mut c = sts_opt::controller::ConstantExcitation::uniform(&s.model, 0.01);
     sim.step(&mut c).unwrap();
     let dof = s.model.passive_joints[b.passive_joint].dof;
     let (q, qd) = (sim.state().q[dof], sim.state().qdot[dof]);
     sim.step(&mut c).unwrap();
-    let expected = -k_deg * per_rad * q - c_deg * per_rad * qd;
+    let expected = -k_deg * per_rad * (q - q0) - c_deg * per_rad * qd;
     assert!((sim.state().passive_torques[b.passive_joint] - expected).abs() < 1e-9);
     assert_eq!(
         sim.model().passive_joints[b.passive_joint].stiffness,
@@ -1716,6 +1716,57 @@ fn bound_prosthesis_parameters_reach_the_passive_joints() {
     );
     let name = &s.params.params[b.stiffness].name;
     assert_eq!(name, "prosthesis.knee.stiffness");
+    assert_eq!(
+        b.rest_angle, None,
+        "prosthesis.ron does not free the rest angles"
+    );
+}
+
+#[test]
+fn a_freed_rest_angle_aligns_the_prosthetic_ankle() {
+    // The ankle's rest angle (deg) freed as a parameter reaches the model and the simulated joint:
+    // a stiff ankle set 15 deg in dorsiflexion dorsiflexes the seated prosthetic ankle by more than
+    // half of that (0.24 rad measured) against the same ankle set at 0.
+    let prosthesis = "prosthesis=[(name: \"knee\", dof: \"knee_angle_l\", stiffness: (0.1, 0.02, 0, 5), \
+        damping: (0.02, 0.01, 0, 2)), (name: \"ankle\", dof: \"ankle_angle_l\", stiffness: (5, 0.1, 0, 5), \
+        damping: (0.1, 0.01, 0, 2), rest_angle: Some((0, 1, -20, 20)))]";
+    let s = quick("scenarios/prosthesis.ron", &[prosthesis]);
+    let b = s.prosthesis[1];
+    let r = b.rest_angle.expect("the ankle's rest angle is a parameter");
+    assert_eq!(s.params.params[r].name, "prosthesis.ankle.rest_angle");
+    let mut x = s.params.means();
+    (x[b.stiffness], x[b.damping], x[r]) = (5.0, 0.1, 15.0);
+    let model = sts_opt::evaluate::model_with_prosthesis(&s, &x);
+    assert_eq!(
+        model.passive_joints[b.passive_joint].rest_angle,
+        15f64.to_radians()
+    );
+    let ev = sts_opt::evaluate::Evaluator::new(s.clone());
+    let ankle_at_end = |rest_deg: f64| {
+        let mut x = x.clone();
+        x[r] = rest_deg;
+        let (_, t) = ev.evaluate_recorded(&x, 40);
+        let q = sts_opt::analysis::column(&t, "ankle_angle_l").unwrap();
+        let tau = sts_opt::analysis::column(&t, "ankle_angle_l.passive_torque").unwrap();
+        let qd = sts_opt::analysis::column(&t, "ankle_angle_l_speed").unwrap();
+        let k = 5.0 * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+        let c = 0.1 * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+        // A row's torque was computed at the start of its last step, one step before its angle:
+        // it agrees to 0.5 Nm, where a rest angle 15 deg off would be k·15° = 75 Nm off.
+        let i = q.len() - 1;
+        let expected = -k * (q[i] - rest_deg.to_radians()) - c * qd[i];
+        assert!(
+            (tau[i] - expected).abs() < 0.5,
+            "{} against {expected}",
+            tau[i]
+        );
+        q[i]
+    };
+    let (neutral, dorsiflexed) = (ankle_at_end(0.0), ankle_at_end(15.0));
+    assert!(
+        dorsiflexed - neutral > 0.5 * 15f64.to_radians(),
+        "ankle {dorsiflexed} rad at rest 15 deg against {neutral} rad at rest 0"
+    );
 }
 
 #[test]

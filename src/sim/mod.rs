@@ -319,11 +319,13 @@ impl Simulation {
         sim
     }
 
-    /// Sets passive joint `p`'s stiffness (Nm/rad) and damping (Nm·s/rad), in the model and in rapier.
-    pub fn set_passive_joint(&mut self, p: usize, stiffness: f64, damping: f64) {
+    /// Sets passive joint `p`'s stiffness (Nm/rad), damping (Nm·s/rad) and rest angle (rad), in
+    /// the model and in rapier.
+    pub fn set_passive_joint(&mut self, p: usize, stiffness: f64, damping: f64, rest_angle: f64) {
         let model = Arc::make_mut(&mut self.model);
         model.passive_joints[p].stiffness = stiffness;
         model.passive_joints[p].damping = damping;
+        model.passive_joints[p].rest_angle = rest_angle;
         self.world.update_passive(&self.model, p);
     }
 
