@@ -144,8 +144,10 @@ pub struct ProsthesisSpec {
     pub damping: ParamInit,
     /// Rest angle in deg, the angle at which the spring gives no torque: the prosthetist's
     /// alignment (an ankle set in dorsiflexion pushes the shank forward over the foot). Absent,
-    /// the model's passive joint keeps its own rest angle and no parameter is added.
-    #[serde(default)]
+    /// the model's passive joint keeps its own rest angle and no parameter is added. Left out of
+    /// a written scenario when absent, so that older scenarios keep their resolved text and hash
+    /// (and their runs resume).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rest_angle: Option<ParamInit>,
 }
 
