@@ -1734,14 +1734,15 @@ fn a_freed_rest_angle_aligns_the_prosthetic_ankle() {
     let b = s.prosthesis[1];
     let r = b.rest_angle.expect("the ankle's rest angle is a parameter");
     assert_eq!(s.params.params[r].name, "prosthesis.ankle.rest_angle");
+    let (k_deg, c_deg) = (5.0, 0.1);
     let mut x = s.params.means();
-    (x[b.stiffness], x[b.damping], x[r]) = (5.0, 0.1, 15.0);
+    (x[b.stiffness], x[b.damping], x[r]) = (k_deg, c_deg, 15.0);
     let model = sts_opt::evaluate::model_with_prosthesis(&s, &x);
     assert_eq!(
         model.passive_joints[b.passive_joint].rest_angle,
         15f64.to_radians()
     );
-    let ev = sts_opt::evaluate::Evaluator::new(s.clone());
+    let ev = sts_opt::evaluate::Evaluator::new(s);
     let ankle_at_end = |rest_deg: f64| {
         let mut x = x.clone();
         x[r] = rest_deg;
@@ -1749,8 +1750,8 @@ fn a_freed_rest_angle_aligns_the_prosthetic_ankle() {
         let q = sts_opt::analysis::column(&t, "ankle_angle_l").unwrap();
         let tau = sts_opt::analysis::column(&t, "ankle_angle_l.passive_torque").unwrap();
         let qd = sts_opt::analysis::column(&t, "ankle_angle_l_speed").unwrap();
-        let k = 5.0 * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
-        let c = 0.1 * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+        let k = k_deg * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+        let c = c_deg * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
         // A row's torque was computed at the start of its last step, one step before its angle:
         // it agrees to 0.5 Nm, where a rest angle 15 deg off would be k·15° = 75 Nm off.
         let i = q.len() - 1;
