@@ -132,10 +132,12 @@ enum Command {
     /// Write the init file of the next optimisation from a result's .par file: every mean set to
     /// the entry's value, stds kept or edited by name pattern (`*` = any characters), then
     /// printed as "N parameters, M free". Edits apply in this order: --stds-from, --stds-of,
-    /// --scale, --std, --lock, --only, --value. Point a scenario's `optimizer.init_file` at the
-    /// output.
+    /// --scale, --std, --lock, --only, --values-of, --value. Point a scenario's
+    /// `optimizer.init_file` at the output.
     /// Example, standing searched alone with 5 times the stds:
-    /// `sts-opt init best.par --out start.par --only 'phase3.*' --scale 'phase3.*=5'`
+    /// `sts-opt init best.par --out start.par --only 'phase3.*' --scale 'phase3.*=5'`;
+    /// a rise with another result's standing controller:
+    /// `sts-opt init rise/best.par --out start.par --values-of 'phase3.*=stand/best.par'`
     Init {
         /// A .par file or a run folder (its best.par).
         input: PathBuf,
@@ -161,6 +163,10 @@ enum Command {
         /// PATTERN: lock every parameter that matches none of the --only patterns (repeatable).
         #[arg(long)]
         only: Vec<String>,
+        /// PATTERN=FILE: give matching parameters the values of the same names in this .par file
+        /// (another result), their stds kept: splices a controller phase (repeatable).
+        #[arg(long, value_parser = parse_pattern_path)]
+        values_of: Vec<(String, PathBuf)>,
         /// PATTERN=VALUE: set value and mean of matching parameters (repeatable).
         #[arg(long, value_parser = parse_pattern_number)]
         value: Vec<(String, f64)>,
@@ -894,22 +900,26 @@ fn run(cli: Cli) -> Result<()> {
             std,
             lock,
             only,
+            values_of,
             value,
             scenario,
         } => {
+            let read_each = |list: &[(String, PathBuf)]| -> anyhow::Result<Vec<(String, ParFile)>> {
+                list.iter()
+                    .map(|(pattern, p)| read_par(p).map(|(par, _)| (pattern.clone(), par)))
+                    .collect()
+            };
             let edit = InitEdit {
                 stds_from: stds_from
                     .as_deref()
                     .map(|p| read_par(p).map(|(par, _)| par))
                     .transpose()?,
-                stds_of: stds_of
-                    .iter()
-                    .map(|(pattern, p)| read_par(p).map(|(par, _)| (pattern.clone(), par)))
-                    .collect::<Result<_, _>>()?,
+                stds_of: read_each(&stds_of)?,
                 scale,
                 std,
                 lock,
                 only,
+                values_of: read_each(&values_of)?,
                 value,
             };
             let par = edit

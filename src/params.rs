@@ -357,7 +357,8 @@ impl ParFile {
 /// How to turn a result's `.par` file into the init file of the next optimisation (`sts-opt
 /// init`): every mean starts at the entry's value, and the stds are edited by name pattern. The
 /// edits apply in this order whatever the order on the command line: fill zero stds from another
-/// file, take stds by pattern from other files, scale, set, lock, keep only, set values.
+/// file, take stds by pattern from other files, scale, set, lock, keep only, take values by
+/// pattern from other files, set values.
 /// Patterns are names with `*` for any run of characters (`phase3.*`); a pattern that names no
 /// parameter is an error, so a typo cannot silently lock or free nothing.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -377,6 +378,10 @@ pub struct InitEdit {
     pub lock: Vec<String>,
     /// If not empty: lock every entry that matches none of these.
     pub only: Vec<String>,
+    /// Give matching entries the values (and means) of the same names in the file, their stds
+    /// kept: splices one result's controller phase into another's (`phase3.*` of a standing
+    /// search into a rise). Entries the file lacks keep theirs.
+    pub values_of: Vec<(String, ParFile)>,
     /// Set value and mean of matching entries.
     pub value: Vec<(String, f64)>,
 }
@@ -426,17 +431,8 @@ impl InitEdit {
             }
         }
         for (p, other) in &self.stds_of {
-            let mut taken = 0;
-            for i in matching(&out, "stds-of", p)? {
-                if let Some(e) = other.entries.iter().find(|e| e.name == out.entries[i].name) {
-                    out.entries[i].std = e.std;
-                    taken += 1;
-                }
-            }
-            if taken == 0 {
-                return Err(format!(
-                    "--stds-of {p}=...: the file has none of the parameters it matches"
-                ));
+            for (i, e) in taken_from(&out, "stds-of", p, other)? {
+                out.entries[i].std = e.std;
             }
         }
         for (p, factor) in &self.scale {
@@ -467,6 +463,12 @@ impl InitEdit {
                 }
             }
         }
+        for (p, other) in &self.values_of {
+            for (i, e) in taken_from(&out, "values-of", p, other)? {
+                out.entries[i].value = e.value;
+                out.entries[i].mean = e.value;
+            }
+        }
         for (p, v) in &self.value {
             for i in matching(&out, "value", p)? {
                 out.entries[i].value = *v;
@@ -484,6 +486,34 @@ pub fn parse_pattern_path(arg: &str) -> Result<(String, std::path::PathBuf), Str
             Ok((pattern.to_string(), path.into()))
         }
         _ => Err(format!("`{arg}`: expected PATTERN=FILE")),
+    }
+}
+
+/// The entries of `file` that match `pattern`, each with the entry of the same name in `other`;
+/// an error when `other` has none of them (a wrong file, not a partial match).
+fn taken_from<'a>(
+    file: &ParFile,
+    option: &str,
+    pattern: &str,
+    other: &'a ParFile,
+) -> Result<Vec<(usize, &'a ParEntry)>, String> {
+    let pairs: Vec<(usize, &ParEntry)> = matching(file, option, pattern)?
+        .into_iter()
+        .filter_map(|i| {
+            let name = &file.entries[i].name;
+            other
+                .entries
+                .iter()
+                .find(|e| &e.name == name)
+                .map(|e| (i, e))
+        })
+        .collect();
+    if pairs.is_empty() {
+        Err(format!(
+            "--{option} {pattern}=...: the file has none of the parameters it matches"
+        ))
+    } else {
+        Ok(pairs)
     }
 }
 

@@ -498,21 +498,21 @@ fn init_reproduces_the_committed_start_of_a_continuation_step() {
     // Step 32 took its stds from earlier starts (phase 3 from step 27's, phase 2 and the rise
     // transition from step 19's best) in three passes; --stds-of does it in one.
     let step = |s: &str| format!("results/prosthesis/continuation/{s}");
-    let stds_of = |pattern: &str, file: String| format!("{pattern}={file}");
+    let pattern_file = |pattern: &str, file: String| format!("{pattern}={file}");
     let out = sts_opt(&[
         "init",
         &step("31_rect_fem_25_restart/best.par"),
         "--out",
         &out_file.display().to_string(),
         "--stds-of",
-        &stds_of(
+        &pattern_file(
             "phase3.*",
             step("27_rect_fem_44_standing_diagonal/stage_start.par"),
         ),
         "--stds-of",
-        &stds_of("phase2.*", step("19_rect_fem_knee_arm_75/best.par")),
+        &pattern_file("phase2.*", step("19_rect_fem_knee_arm_75/best.par")),
         "--stds-of",
-        &stds_of("transition", step("19_rect_fem_knee_arm_75/best.par")),
+        &pattern_file("transition", step("19_rect_fem_knee_arm_75/best.par")),
         "--only",
         "phase2.*",
         "--only",
@@ -534,4 +534,30 @@ fn init_reproduces_the_committed_start_of_a_continuation_step() {
         "32_rect_fem_18_rise_open/stage_start.par",
     )));
     assert_eq!(read(&out_file), committed);
+    // Step 134 spliced step 131b's standing controller into step 128's rise with a script;
+    // --values-of makes the same start in one command, byte for byte.
+    let out = sts_opt(&[
+        "init",
+        &step("128_c7_com_10cm_behind/best.par"),
+        "--out",
+        &out_file.display().to_string(),
+        "--values-of",
+        &pattern_file(
+            "phase3.*",
+            step("131b_c7_standing_forward_neutral/best.par"),
+        ),
+        "--stds-of",
+        &pattern_file("*", step("120_c7_foot_down/stage_start.par")),
+        "--stds-of",
+        &pattern_file(
+            "phase3.*",
+            step("129b_c7_standing_baseline_gains/stage_start.par"),
+        ),
+    ]);
+    assert_succeeded(&out);
+    let committed = std::fs::read_to_string(common::path(&step(
+        "134_c7_rise_onto_standing_forward/stage_start.par",
+    )))
+    .unwrap();
+    assert_eq!(std::fs::read_to_string(&out_file).unwrap(), committed);
 }

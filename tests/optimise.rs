@@ -1867,6 +1867,7 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
         std: vec![("phase3.b.KV".into(), 0.05)],
         lock: vec!["phase2.*".into()],
         only: vec![],
+        values_of: vec![],
         value: vec![("transition".into(), 0.8)],
     };
     let out = edit.apply(&file).unwrap();
@@ -1925,6 +1926,41 @@ fn init_files_start_at_the_values_and_edit_stds_by_pattern() {
             .apply(&file)
             .unwrap_err()
             .contains("--stds-of phase2.*=...: the file has none")
+    );
+    // --values-of takes values and means by name (2.0 -> 5.0), keeps the stds, leaves names the
+    // file lacks alone (phase3.b.KV) and runs before --value, which still wins where both match.
+    let other = ParFile {
+        entries: vec![
+            entry("phase3.a.KL", 5.0, 9.0),
+            entry("transition", 0.9, 9.0),
+        ],
+    };
+    let spliced = InitEdit {
+        values_of: vec![
+            ("phase3.*".into(), other.clone()),
+            ("transition".into(), other.clone()),
+        ],
+        value: vec![("transition".into(), 0.8)],
+        ..InitEdit::default()
+    }
+    .apply(&file)
+    .unwrap();
+    let values: Vec<f64> = spliced.entries.iter().map(|e| e.value).collect();
+    assert_eq!(values, vec![0.8, 1.0, 5.0, 3.0]);
+    assert!(spliced.entries.iter().all(|e| e.mean == e.value));
+    assert_eq!(
+        stds_after(&InitEdit::default()),
+        spliced.entries.iter().map(|e| e.std).collect::<Vec<_>>()
+    );
+    let wrong_file = InitEdit {
+        values_of: vec![("phase2.*".into(), other)],
+        ..InitEdit::default()
+    };
+    assert!(
+        wrong_file
+            .apply(&file)
+            .unwrap_err()
+            .contains("--values-of phase2.*=...: the file has none")
     );
 }
 
