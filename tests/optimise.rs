@@ -1718,8 +1718,12 @@ fn bound_prosthesis_parameters_reach_the_passive_joints() {
     assert_eq!(name, "prosthesis.knee.stiffness");
     assert_eq!(
         b.rest_angle, None,
-        "prosthesis.ron does not free the rest angles"
+        "prosthesis.ron frees the ankle's rest angle, not the knee's"
     );
+    let ankle = s.prosthesis[1]
+        .rest_angle
+        .expect("the ankle's rest angle is free");
+    assert_eq!(s.params.params[ankle].name, "prosthesis.ankle.rest_angle");
 }
 
 #[test]
