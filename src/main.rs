@@ -130,10 +130,10 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Write the init file of the next optimisation from a result's .par file: every mean set to
-    /// the entry's value, stds kept or edited by name pattern (`*` = any characters), then
-    /// printed as "N parameters, M free". Edits apply in this order: --stds-from, --stds-of,
-    /// --scale, --std, --lock, --only, --values-of, --value. Point a scenario's
-    /// `optimizer.init_file` at the output.
+    /// the entry's value, stds and values kept or edited by name pattern (`*` = any
+    /// characters), then printed as "N parameters, M free". Edits apply in this order:
+    /// --stds-from, --stds-of, --scale, --std, --lock, --only, --values-of, --value. Point a
+    /// scenario's `optimizer.init_file` at the output.
     /// Example, standing searched alone with 5 times the stds:
     /// `sts-opt init best.par --out start.par --only 'phase3.*' --scale 'phase3.*=5'`;
     /// a rise with another result's standing controller:

@@ -355,10 +355,10 @@ impl ParFile {
 }
 
 /// How to turn a result's `.par` file into the init file of the next optimisation (`sts-opt
-/// init`): every mean starts at the entry's value, and the stds are edited by name pattern. The
-/// edits apply in this order whatever the order on the command line: fill zero stds from another
-/// file, take stds by pattern from other files, scale, set, lock, keep only, take values by
-/// pattern from other files, set values.
+/// init`): every mean starts at the entry's value, then stds and values are edited by name
+/// pattern. The edits apply in this order whatever the order on the command line: fill zero stds
+/// from another file, take stds by pattern from other files, scale, set, lock, keep only, take
+/// values by pattern from other files, set values.
 /// Patterns are names with `*` for any run of characters (`phase3.*`); a pattern that names no
 /// parameter is an error, so a typo cannot silently lock or free nothing.
 #[derive(Debug, Clone, Default, PartialEq)]
