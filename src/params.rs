@@ -347,10 +347,12 @@ impl ParFile {
 
     /// Value of a parameter by name.
     pub fn value(&self, name: &str) -> Option<f64> {
-        self.entries
-            .iter()
-            .find(|e| e.name == name)
-            .map(|e| e.value)
+        self.entry(name).map(|e| e.value)
+    }
+
+    /// The entry named exactly `name`, if the file has one.
+    pub fn entry(&self, name: &str) -> Option<&ParEntry> {
+        self.entries.iter().find(|e| e.name == name)
     }
 }
 
@@ -499,14 +501,7 @@ fn taken_from<'a>(
 ) -> Result<Vec<(usize, &'a ParEntry)>, String> {
     let pairs: Vec<(usize, &ParEntry)> = matching(file, option, pattern)?
         .into_iter()
-        .filter_map(|i| {
-            let name = &file.entries[i].name;
-            other
-                .entries
-                .iter()
-                .find(|e| &e.name == name)
-                .map(|e| (i, e))
-        })
+        .filter_map(|i| other.entry(&file.entries[i].name).map(|e| (i, e)))
         .collect();
     if pairs.is_empty() {
         Err(format!(
