@@ -219,7 +219,9 @@ enum Command {
     /// Write the model as an OpenSim 4 .osim file (bodies, CustomJoints with our DoF names, axes,
     /// order and ranges, Millard2012EquilibriumMuscles, contact spheres and ground half-space,
     /// actuators, dampers and prosthetic spring–dampers). With --par, prosthetic stiffness and
-    /// damping come from the file (names prosthesis.<joint>.stiffness/damping, per degree).
+    /// damping come from the file (names prosthesis.<joint>.stiffness/damping, per degree),
+    /// read against the scenario as `eval` reads it (names missing from the file take the
+    /// scenario's means, with a warning) and converted as a simulation converts them.
     ExportOsim {
         /// Model file.
         model: PathBuf,
@@ -958,36 +960,28 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let mut m = load(&model)?;
             if let Some(par_path) = par {
-                let scenario = scenario.unwrap_or_else(|| {
-                    par_path
-                        .parent()
-                        .unwrap_or(Path::new("."))
-                        .join("scenario.ron")
-                });
-                let s = load_scenario(&scenario, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
-                let text = std::fs::read_to_string(&par_path)
-                    .with_context(|| format!("cannot read {}", par_path.display()))?;
-                let file = ParFile::parse(&text, &par_path.display().to_string())?;
-                for spec in &s.spec.prosthesis {
-                    let dof = m
-                        .dof_index(&spec.dof)
-                        .with_context(|| format!("model has no DoF `{}`", spec.dof))?;
+                let (s, x, par_path) = scenario_and_values(&par_path, scenario, &[])?;
+                let fitted = sts_opt::evaluate::model_with_prosthesis(&s, &x);
+                for b in &s.prosthesis {
+                    let fitted_joint = &fitted.passive_joints[b.passive_joint];
+                    let name = &fitted.dofs[fitted_joint.dof].name;
+                    let dof = m.dof_index(name).with_context(|| {
+                        format!(
+                            "{} has no DoF `{name}` (named by the scenario of {})",
+                            model.display(),
+                            par_path.display()
+                        )
+                    })?;
                     let pj = m
                         .passive_joints
                         .iter_mut()
                         .find(|p| p.dof == dof)
-                        .with_context(|| format!("model has no passive joint on `{}`", spec.dof))?;
-                    let get = |k: &str| {
-                        file.value(&format!("prosthesis.{}.{k}", spec.name))
-                            .with_context(|| {
-                                format!("{} lacks prosthesis.{}.{k}", par_path.display(), spec.name)
-                            })
-                    };
-                    pj.stiffness = get("stiffness")? * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
-                    pj.damping = get("damping")? * sts_opt::evaluate::PER_DEG_TO_PER_RAD;
-                    if spec.rest_angle.is_some() {
-                        pj.rest_angle = get("rest_angle")?.to_radians();
-                    }
+                        .with_context(|| format!("model has no passive joint on `{name}`"))?;
+                    (pj.stiffness, pj.damping, pj.rest_angle) = (
+                        fitted_joint.stiffness,
+                        fitted_joint.damping,
+                        fitted_joint.rest_angle,
+                    );
                 }
             }
             // Default coordinate values: the settled seated pose our simulations start from.

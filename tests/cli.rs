@@ -561,3 +561,59 @@ fn init_reproduces_the_committed_start_of_a_continuation_step() {
     .unwrap();
     assert_eq!(std::fs::read_to_string(&out_file).unwrap(), committed);
 }
+
+#[test]
+fn export_osim_writes_the_committed_prosthesis_into_the_model() {
+    // The committed result's prosthetic knee and ankle, per degree in best.par, must reach the
+    // .osim file's spring–damper expressions per radian, the ankle's rest angle in radians.
+    let dir = common::Scratch::new("cli-export-osim");
+    let osim = dir.join("prosthesis.osim");
+    let out = sts_opt(&[
+        "export-osim",
+        "scenarios/models/continuation/c7_dt125.ron",
+        "--out",
+        &osim.display().to_string(),
+        "--par",
+        "results/prosthesis/best.par",
+    ]);
+    assert_succeeded(&out);
+    let par = sts_opt::params::ParFile::parse(
+        &std::fs::read_to_string(common::path("results/prosthesis/best.par")).unwrap(),
+        "best.par",
+    )
+    .unwrap();
+    let value = |n: &str| par.value(n).unwrap_or_else(|| panic!("best.par lacks {n}"));
+    let text = std::fs::read_to_string(&osim).unwrap();
+    let expression = |dof: &str| -> (f64, f64, f64) {
+        let start = text
+            .find(&format!(r#"name="{dof}_prosthesis""#))
+            .unwrap_or_else(|| panic!("no {dof}_prosthesis force"));
+        let e = &text[start..];
+        let e = &e[e.find("<expression>").unwrap() + 12..e.find("</expression>").unwrap()];
+        let numbers: Vec<f64> = e
+            .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == 'e' || c == '-'))
+            .filter_map(|t| t.trim_start_matches('-').parse().ok())
+            .collect();
+        let rest_sign = if e.contains("(q-(-") { -1.0 } else { 1.0 };
+        (numbers[0], rest_sign * numbers[1], numbers[2])
+    };
+    let per_rad = 180.0 / std::f64::consts::PI;
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    let (k, rest, c) = expression("knee_angle_l");
+    assert!(
+        close(k, value("prosthesis.knee.stiffness") * per_rad),
+        "{k}"
+    );
+    assert!(close(c, value("prosthesis.knee.damping") * per_rad), "{c}");
+    assert_eq!(rest, 0.0);
+    let (k, rest, c) = expression("ankle_angle_l");
+    assert!(
+        close(k, value("prosthesis.ankle.stiffness") * per_rad),
+        "{k}"
+    );
+    assert!(close(c, value("prosthesis.ankle.damping") * per_rad), "{c}");
+    assert!(
+        close(rest, value("prosthesis.ankle.rest_angle").to_radians()),
+        "{rest}"
+    );
+}
