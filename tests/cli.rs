@@ -590,12 +590,15 @@ fn export_osim_writes_the_committed_prosthesis_into_the_model() {
             .unwrap_or_else(|| panic!("no {dof}_prosthesis force"));
         let e = &text[start..];
         let e = &e[e.find("<expression>").unwrap() + 12..e.find("</expression>").unwrap()];
-        let numbers: Vec<f64> = e
-            .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == 'e' || c == '-'))
-            .filter_map(|t| t.trim_start_matches('-').parse().ok())
-            .collect();
-        let rest_sign = if e.contains("(q-(-") { -1.0 } else { 1.0 };
-        (numbers[0], rest_sign * numbers[1], numbers[2])
+        // The writer's form: -k*(q-(q0))-c*qdot.
+        let parse = |t: &str| t.parse::<f64>().unwrap_or_else(|_| panic!("{t} in {e}"));
+        let (k, rest) = e
+            .strip_prefix('-')
+            .and_then(|e| e.split_once("*(q-("))
+            .unwrap_or_else(|| panic!("unexpected expression {e}"));
+        let (q0, rest) = rest.split_once("))-").unwrap();
+        let c = rest.strip_suffix("*qdot").unwrap();
+        (parse(k), parse(q0), parse(c))
     };
     let per_rad = 180.0 / std::f64::consts::PI;
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
