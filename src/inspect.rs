@@ -1,8 +1,9 @@
-//! `inspect`: a model's mass, DoFs and, at a pose, each muscle's MTU length and moment arms about
-//! every DoF it crosses (from the engine-independent kinematics).
+//! `inspect`: a model's mass, DoFs and, at a pose, each muscle's MTU length, moment arms about
+//! every DoF it crosses (from the engine-independent kinematics) and passive force.
 
 use crate::model::kinematics::{body_poses, moment_arm, mtu_length};
 use crate::model::{DofKind, Model};
+use crate::muscle::MuscleParams;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -29,6 +30,9 @@ pub struct MuscleInfo {
     pub mtu_length: f64,
     /// Moment arm about each DoF the muscle crosses, m (OpenSim sign convention).
     pub moment_arms: BTreeMap<String, f64>,
+    /// Passive MTU force at the pose in N: zero activation, fibre and tendon in static
+    /// equilibrium. What the pose alone pulls with, e.g. a re-attached muscle stretched by sitting.
+    pub passive_force: f64,
 }
 
 /// Everything `inspect` prints.
@@ -52,14 +56,20 @@ pub struct InspectReport {
 pub fn inspect(model: &Model, q: &[f64]) -> InspectReport {
     let poses = body_poses(model, q);
     let muscles = (0..model.muscles.len())
-        .map(|m| MuscleInfo {
-            name: model.muscles[m].name.clone(),
-            mtu_length: mtu_length(model, m, &poses),
-            moment_arms: model
-                .muscle_dofs(m)
-                .into_iter()
-                .map(|d| (model.dofs[d].name.clone(), moment_arm(model, m, d, q)))
-                .collect(),
+        .map(|m| {
+            let l_mtu = mtu_length(model, m, &poses);
+            let params = MuscleParams::new(&model.muscles[m], &model.muscle_dynamics);
+            let passive_force = params.static_force(0.0, l_mtu);
+            MuscleInfo {
+                name: model.muscles[m].name.clone(),
+                mtu_length: l_mtu,
+                moment_arms: model
+                    .muscle_dofs(m)
+                    .into_iter()
+                    .map(|d| (model.dofs[d].name.clone(), moment_arm(model, m, d, q)))
+                    .collect(),
+                passive_force,
+            }
         })
         .collect();
     InspectReport {
@@ -117,7 +127,10 @@ pub fn to_text(r: &InspectReport) -> String {
             d.value * scale
         );
     }
-    let _ = writeln!(s, "\nmuscle            MTU length [m]   moment arms [m]");
+    let _ = writeln!(
+        s,
+        "\nmuscle            MTU length [m]  passive [N]   moment arms [m]"
+    );
     for m in &r.muscles {
         let arms: Vec<String> = m
             .moment_arms
@@ -126,9 +139,10 @@ pub fn to_text(r: &InspectReport) -> String {
             .collect();
         let _ = writeln!(
             s,
-            "{:<17} {:>10.4}       {}",
+            "{:<17} {:>10.4}      {:>9.1}    {}",
             m.name,
             m.mtu_length,
+            m.passive_force,
             arms.join(", ")
         );
     }

@@ -31,15 +31,17 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Show a model: total mass (kg), DoFs, and each muscle's MTU length (m) and moment arms (m)
-    /// about every DoF it crosses, at the initial pose or at a pose given with --pose.
+    /// Show a model: total mass (kg), DoFs, and each muscle's MTU length (m), passive force (N:
+    /// zero activation, fibre and tendon at rest) and moment arms (m) about every DoF it crosses,
+    /// at the initial pose or at a pose given with --pose.
     Inspect {
         /// Model file (scenarios/models/*.ron).
         model: PathBuf,
         /// Override DoF values: NAME=VALUE in rad (rotations) or m (translations); repeatable.
         #[arg(long = "pose", value_name = "DOF=VALUE")]
         pose: Vec<String>,
-        /// Print one JSON object (total_mass, dofs, muscles[].name/mtu_length/moment_arms).
+        /// Print one JSON object (total_mass, dofs,
+        /// muscles[].name/mtu_length/moment_arms/passive_force).
         #[arg(long)]
         json: bool,
     },

@@ -140,6 +140,18 @@ impl MuscleParams {
         self.max_force * tendon_force((l_t - self.slack_length) / self.slack_length)
     }
 
+    /// MTU force (N) in static equilibrium (v_CE = 0) at MTU length `l_mtu` (m) and activation
+    /// `a`: with `a = 0`, the passive force a pose alone stretches the muscle to, before anything
+    /// moves.
+    pub fn static_force(&self, a: f64, l_mtu: f64) -> f64 {
+        let l_ce = MuscleState::equilibrium(self, a, l_mtu).fibre_length;
+        if self.rigid_tendon {
+            (self.fibre_force(a, l_ce, 0.0).0 * self.cos_pennation(l_ce)).max(0.0)
+        } else {
+            self.tendon_force_at(l_mtu, l_ce)
+        }
+    }
+
     /// Fibre length (m) whose tendon force balances the fibre force, with fibre velocity given as
     /// a function of the fibre length (implicit step, or zero for static equilibrium).
     /// The residual F_T − F_M·cos α decreases with fibre length wherever the damping term acts,

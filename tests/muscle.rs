@@ -192,3 +192,60 @@ fn moment_arm_signs_follow_anatomy() {
         );
     }
 }
+
+#[test]
+fn static_force_is_zero_on_a_slack_muscle_and_grows_with_stretch() {
+    let m = model("scenarios/models/baseline.ron");
+    let i = m.muscle_index("hamstrings_r").unwrap();
+    let p = MuscleParams::new(&m.muscles[i], &m.muscle_dynamics);
+    let slack = p.slack_length + 0.9 * p.optimal_length;
+    assert_eq!(p.static_force(0.0, slack), 0.0, "fibre and tendon slack");
+    let mut previous = 0.0;
+    for stretch in [1.2, 1.4, 1.6] {
+        let l_mtu = p.slack_length + stretch * p.optimal_length;
+        let force = p.static_force(0.0, l_mtu);
+        assert!(force > previous, "{stretch}: {force} after {previous}");
+        let fibre = MuscleState::equilibrium(&p, 0.0, l_mtu).fibre_length;
+        assert!(close(
+            force,
+            p.tendon_force_at(l_mtu, fibre),
+            1e-9 * p.max_force
+        ));
+        previous = force;
+    }
+    let l_mtu = p.slack_length + p.optimal_length;
+    assert!(
+        p.static_force(0.5, l_mtu) > 0.3 * p.max_force,
+        "activation adds active force at l_opt"
+    );
+}
+
+/// The thesis re-attaches the residual hamstrings to the femur by shortening only the tendon
+/// slack length (0.1216 m) and reports 1392 N of mostly passive force while balancing; sitting
+/// flexes the hip further and stretches it more. Its Appendix F values (tendon slack 0.18 m,
+/// optimal fibre 0.075 m; continuation model c9) leave a fraction of that.
+#[test]
+fn sitting_stretches_the_re_attached_hamstrings_of_the_prosthesis_model() {
+    let passive = |path: &str, muscle: &str| {
+        let m = model(path);
+        let r = inspect(&m, &m.initial_coordinates());
+        r.muscles
+            .iter()
+            .find(|x| x.name == muscle)
+            .unwrap()
+            .passive_force
+    };
+    let prosthesis = "scenarios/models/prosthesis.ron";
+    let residual = passive(prosthesis, "hamstrings_l");
+    assert!(residual > 1000.0, "re-attached hamstrings: {residual} N");
+    let intact = passive(prosthesis, "hamstrings_r");
+    assert!(intact < 50.0, "intact hamstrings: {intact} N");
+    let appendix_f = passive(
+        "scenarios/models/continuation/c9_hamstrings_appendix_f.ron",
+        "hamstrings_l",
+    );
+    assert!(
+        appendix_f < 0.4 * residual,
+        "Appendix F: {appendix_f} N against {residual} N"
+    );
+}
