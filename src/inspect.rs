@@ -139,7 +139,7 @@ pub fn to_text(r: &InspectReport) -> String {
             .collect();
         let _ = writeln!(
             s,
-            "{:<17} {:>10.4}      {:>9.1}    {}",
+            "{:<17} {:>10.4}      {:>11.1}   {}",
             m.name,
             m.mtu_length,
             m.passive_force,
