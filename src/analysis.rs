@@ -332,3 +332,138 @@ pub fn stand_text(m: &StandMeasures) -> String {
     );
     s
 }
+
+/// How long (s) a rise must balance for the baseline's criteria: "balanced to 5 s". The criteria
+/// are judged over the first this many seconds whatever the record's length, so that a longer
+/// horizon (the main job scores 5.5 s) neither hides nor adds a failure.
+pub const CRITERIA_HORIZON: f64 = 5.0;
+
+/// Latest time (s) by which the pelvis must reach [`STANDING_PELVIS_HEIGHT`].
+pub const CRITERIA_RISE_BY: f64 = 1.5;
+
+/// Largest horizontal displacement (m) of a calcaneus from its start that is not sliding.
+pub const CRITERIA_MAX_SLIDE: f64 = 0.02;
+
+/// The figures the baseline's criteria test, read over the first `horizon` seconds of a
+/// trajectory (right = intact side, then left).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Criteria {
+    /// The window's end (s).
+    pub horizon: f64,
+    /// Whether the record reaches the horizon (a shorter one ended early, e.g. given up).
+    pub recorded_to_horizon: bool,
+    /// First time the pelvis is at or above [`STANDING_PELVIS_HEIGHT`] (s).
+    pub reached_standing: Option<f64>,
+    /// Mean pelvis height over the window's last 0.5 s (m).
+    pub pelvis_height_at_horizon: f64,
+    /// Vertical ground load ([`ground_load`]) on each foot in the window's last frame (N).
+    pub foot_load_at_horizon: [f64; 2],
+    /// Largest horizontal displacement of each calcaneus from its start within the window (m).
+    pub foot_slide: [f64; 2],
+}
+
+impl Criteria {
+    /// The four criteria, each with whether it is met.
+    pub fn met(&self) -> [(&'static str, bool); 4] {
+        [
+            (
+                "pelvis at 0.88 m by 1.5 s",
+                self.reached_standing
+                    .is_some_and(|t| t <= CRITERIA_RISE_BY + 1e-9),
+            ),
+            (
+                "balanced to the horizon (recorded that long, pelvis ≥ 0.88 m over its last 0.5 s)",
+                self.recorded_to_horizon && self.pelvis_height_at_horizon >= STANDING_PELVIS_HEIGHT,
+            ),
+            (
+                "both feet on the ground at the horizon",
+                self.foot_load_at_horizon.iter().all(|&f| f > 0.0),
+            ),
+            (
+                "no foot slides more than 2 cm",
+                self.foot_slide.iter().all(|&d| d <= CRITERIA_MAX_SLIDE),
+            ),
+        ]
+    }
+
+    /// Whether every criterion is met.
+    pub fn all_met(&self) -> bool {
+        self.met().iter().all(|(_, ok)| *ok)
+    }
+}
+
+/// The criteria figures of a trajectory with columns `time`, `pelvis_ty`, `calcn_{r,l}_{x,z}`
+/// and the feet's forces ([`ground_load`]), over `0 ≤ t ≤ horizon` (s).
+pub fn criteria(t: &Table, horizon: f64) -> Result<Criteria, String> {
+    let time = column(t, "time")?;
+    let ty = column(t, "pelvis_ty")?;
+    let start = time.first().copied().unwrap_or(0.0);
+    let within = window(&time, start, horizon);
+    let last = window(&time, horizon - 0.5, horizon);
+    let end = within.last().copied();
+    let mut foot_load_at_horizon = [0.0; 2];
+    let mut foot_slide = [0.0; 2];
+    for (k, side) in ["r", "l"].iter().enumerate() {
+        let load = ground_load(t, &format!("foot_{side}"))?;
+        foot_load_at_horizon[k] = end.map_or(0.0, |i| load[i]);
+        let (x, z) = (
+            column(t, &format!("calcn_{side}_x"))?,
+            column(t, &format!("calcn_{side}_z"))?,
+        );
+        foot_slide[k] = within
+            .iter()
+            .map(|&i| (x[i] - x[0]).hypot(z[i] - z[0]))
+            .fold(0.0, f64::max);
+    }
+    Ok(Criteria {
+        horizon,
+        recorded_to_horizon: time.last().is_some_and(|&e| e >= horizon - 1e-9),
+        reached_standing: within
+            .iter()
+            .find(|&&i| ty[i] >= STANDING_PELVIS_HEIGHT)
+            .map(|&i| time[i]),
+        pelvis_height_at_horizon: mean(&ty, &last),
+        foot_load_at_horizon,
+        foot_slide,
+    })
+}
+
+/// The criteria's figures in one phrase, for `eval` and the report.
+pub fn criteria_figures(c: &Criteria) -> String {
+    format!(
+        "{}, {:.3} m over {:.1}–{:.1} s, vertical load right / left {:.0} / {:.0} N at {:.1} s, \
+         slides {:.1} / {:.1} mm",
+        c.reached_standing
+            .map_or("the pelvis never at 0.88 m".to_string(), |t| format!(
+                "the pelvis at 0.88 m at {t:.3} s"
+            )),
+        c.pelvis_height_at_horizon,
+        c.horizon - 0.5,
+        c.horizon,
+        c.foot_load_at_horizon[0],
+        c.foot_load_at_horizon[1],
+        c.horizon,
+        c.foot_slide[0] * 1e3,
+        c.foot_slide[1] * 1e3,
+    )
+}
+
+/// The criteria as the indented line `eval` prints: the figures, then which are not met.
+pub fn criteria_text(c: &Criteria) -> String {
+    let failed: Vec<&str> = c
+        .met()
+        .iter()
+        .filter(|(_, ok)| !ok)
+        .map(|(name, _)| *name)
+        .collect();
+    format!(
+        "  baseline criteria over 0–{:.1} s ({}): {}\n",
+        c.horizon,
+        criteria_figures(c),
+        if failed.is_empty() {
+            "all met".to_string()
+        } else {
+            format!("not met: {}", failed.join("; "))
+        }
+    )
+}

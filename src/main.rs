@@ -1146,6 +1146,9 @@ fn run(cli: Cli) -> Result<()> {
             )
             .map_err(|e| anyhow::anyhow!(e))?;
             print!("{}", sts_opt::analysis::stand_text(&stand));
+            let criteria = sts_opt::analysis::criteria(&table, sts_opt::analysis::CRITERIA_HORIZON)
+                .map_err(|e| anyhow::anyhow!(e))?;
+            print!("{}", sts_opt::analysis::criteria_text(&criteria));
         }
         Command::Inspect { model, pose, json } => {
             let m = load(&model)?;

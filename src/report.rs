@@ -63,6 +63,10 @@ pub struct Analysis {
     /// Stiffness and damping of the passive (prosthetic) joints, fitted to their recorded torque.
     #[serde(default)]
     pub passive_joints: Vec<PassiveJointFit>,
+    /// The baseline's criteria figures over the first [`CRITERIA_HORIZON`] seconds (absent from
+    /// analysis files written before they were judged over a fixed window).
+    #[serde(default)]
+    pub criteria: Option<Criteria>,
 }
 
 fn idx_all(n: usize) -> Vec<usize> {
@@ -171,6 +175,7 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
         peak_muscle_forces,
         ranges,
         passive_joints: passive_joint_fits(model, t)?,
+        criteria: Some(criteria(t, CRITERIA_HORIZON)?),
     };
     Ok((a, moments))
 }
@@ -592,27 +597,17 @@ fn markdown(
         .map_or(f64::NAN, |r| r.1)
         .max(a.ranges.get("hip_flexion_l").map_or(f64::NAN, |r| r.1));
     let _ = writeln!(s, "| peak hip flexion | {hip:.1} deg |");
-    let criteria = [
-        (
-            "pelvis at 0.88 m by 1.5 s",
-            a.reached_088.is_some_and(|t| t <= 1.5),
-        ),
-        (
-            "standing until the end (no fall, pelvis ≥ 0.88 m over the last 0.5 s)",
-            a.duration >= 5.0 - 1e-9 && a.final_pelvis_height >= STANDING_PELVIS_HEIGHT,
-        ),
-        (
-            "both feet on the ground at the end",
-            a.final_foot_load.iter().all(|&f| f > 0.0),
-        ),
-        (
-            "no foot slides more than 2 cm",
-            a.foot_slide.iter().all(|&d| d <= 0.02),
-        ),
-    ];
-    let _ = writeln!(s, "\n## Criteria\n\n| criterion | met |\n|---|---|");
-    for (c, ok) in criteria {
-        let _ = writeln!(s, "| {c} | {} |", if ok { "yes" } else { "**no**" });
+    if let Some(c) = &a.criteria {
+        let _ = writeln!(
+            s,
+            "\n## Criteria\n\nJudged over 0–{:.1} s whatever the record's length: {}.\n\n\
+             | criterion | met |\n|---|---|",
+            c.horizon,
+            criteria_figures(c)
+        );
+        for (name, ok) in c.met() {
+            let _ = writeln!(s, "| {name} | {} |", if ok { "yes" } else { "**no**" });
+        }
     }
     if let Some(score) = score {
         let _ = writeln!(

@@ -206,6 +206,14 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
     );
     assert_eq!(a.reached_088, Some(time[a0]));
     assert!(md.contains("Differences: "), "{md}");
+    // The criteria as judged over 0–5 s, each shown with its outcome.
+    let c = criteria(&t, CRITERIA_HORIZON).unwrap();
+    assert_eq!(a.criteria.as_ref(), Some(&c));
+    assert!(md.contains("Judged over 0–5.0 s"), "{md}");
+    for (name, ok) in c.met() {
+        let row = format!("| {name} | {} |", if ok { "yes" } else { "**no**" });
+        assert!(md.contains(&row), "{row} in {md}");
+    }
     if a.end.is_none() {
         assert!(
             md.contains(&format!(
@@ -346,4 +354,94 @@ fn a_foot_on_the_chair_is_not_ground_load() {
         ground_load(&t, "seat").is_err(),
         "a group without columns is an error"
     );
+}
+
+/// A 6 s record (10 ms frames) for the criteria: the pelvis, the left calcaneus's forward
+/// position and the left foot's ground load as functions of time; the right foot stays put at
+/// 500 N.
+fn criteria_table(
+    pelvis: impl Fn(f64) -> f64,
+    left_x: impl Fn(f64) -> f64,
+    left_load: impl Fn(f64) -> f64,
+) -> Table {
+    let labels = [
+        "time",
+        "pelvis_ty",
+        "calcn_r_x",
+        "calcn_r_z",
+        "calcn_l_x",
+        "calcn_l_z",
+        "foot_r_force_y",
+        "foot_l_force_y",
+    ];
+    let rows = times(601, 0.01)
+        .into_iter()
+        .map(|t| vec![t, pelvis(t), 0.1, 0.1, left_x(t), -0.1, 500.0, left_load(t)])
+        .collect();
+    Table {
+        labels: labels.iter().map(|l| l.to_string()).collect(),
+        rows,
+    }
+}
+
+#[test]
+fn criteria_are_judged_over_the_first_five_seconds_only() {
+    let risen = |t: f64| if t >= 1.2 { 0.9 } else { 0.6 };
+    let still = |_: f64| 0.2;
+    let loaded = |_: f64| 200.0;
+    // Met over 0–5 s even though, after 5 s, the foot slides 5 cm, is lifted and the pelvis drops.
+    let late = criteria_table(
+        |t| if t > 5.2 { 0.5 } else { risen(t) },
+        |t| if t > 5.1 { 0.25 } else { 0.2 },
+        |t| if t > 5.05 { 0.0 } else { 200.0 },
+    );
+    let c = criteria(&late, CRITERIA_HORIZON).unwrap();
+    assert_eq!(c.reached_standing, Some(1.2));
+    assert!(c.recorded_to_horizon);
+    assert!((c.pelvis_height_at_horizon - 0.9).abs() < 1e-12, "{c:?}");
+    assert_eq!(c.foot_load_at_horizon, [500.0, 200.0]);
+    assert!(c.foot_slide[0] < 1e-12 && c.foot_slide[1] < 1e-12, "{c:?}");
+    assert!(c.all_met(), "{c:?}");
+    assert!(
+        criteria_text(&c).ends_with(": all met\n"),
+        "{}",
+        criteria_text(&c)
+    );
+    // The same record judged over 6 s fails three criteria.
+    let whole = criteria(&late, 6.0).unwrap();
+    let failed: Vec<&str> = whole.met().iter().filter(|m| !m.1).map(|m| m.0).collect();
+    assert_eq!(failed.len(), 3, "{failed:?}");
+    assert!((whole.foot_slide[1] - 0.05).abs() < 1e-12, "{whole:?}");
+
+    // Each criterion fails alone.
+    let slides = criteria_table(risen, |t| 0.2 + 0.01 * t, loaded);
+    let c = criteria(&slides, CRITERIA_HORIZON).unwrap();
+    assert!((c.foot_slide[1] - 0.05).abs() < 1e-9, "{c:?}");
+    assert_eq!(c.met().map(|m| m.1), [true, true, true, false]);
+    assert!(
+        criteria_text(&c).contains("not met: no foot slides more than 2 cm"),
+        "{}",
+        criteria_text(&c)
+    );
+    let late_rise = criteria_table(|t| if t >= 1.6 { 0.9 } else { 0.6 }, still, loaded);
+    let c = criteria(&late_rise, CRITERIA_HORIZON).unwrap();
+    assert_eq!(c.met().map(|m| m.1), [false, true, true, true]);
+    let falls = criteria_table(
+        |t| if (1.2..4.7).contains(&t) { 0.9 } else { 0.6 },
+        still,
+        loaded,
+    );
+    let c = criteria(&falls, CRITERIA_HORIZON).unwrap();
+    assert_eq!(c.met().map(|m| m.1), [true, false, true, true]);
+    let lifted = criteria_table(risen, still, |t| if t > 4.9 { 0.0 } else { 200.0 });
+    let c = criteria(&lifted, CRITERIA_HORIZON).unwrap();
+    assert_eq!(c.met().map(|m| m.1), [true, true, false, true]);
+    // A record that ends before the horizon (given up) is not balanced to it, even standing.
+    let short = Table {
+        labels: late.labels.clone(),
+        rows: late.rows[..=300].to_vec(),
+    };
+    let c = criteria(&short, CRITERIA_HORIZON).unwrap();
+    assert!(!c.recorded_to_horizon);
+    assert_eq!(c.met().map(|m| m.1), [true, false, true, true]);
 }
