@@ -622,6 +622,22 @@ fn markdown(
         for t in &score.terms {
             let _ = writeln!(s, "| {} | {:.6} | {:.6} |", t.name, t.value, t.weighted);
         }
+        if !score.also_scored.is_empty() {
+            let own: f64 = score.terms.iter().map(|t| t.weighted).sum();
+            let others: Vec<String> = score
+                .also_scored
+                .iter()
+                .map(|v| format!("{v:.6}"))
+                .collect();
+            let _ = writeln!(
+                s,
+                "\nThe terms are this model's (`{}`: {own:.6} in all); the total combines that \
+                 with the scenario's `also_scored_on` models' totals ({}), as its \
+                 `also_scored_as` says (the mean, or the worst).",
+                model.name,
+                others.join(", ")
+            );
+        }
     }
     if prosthesis {
         let _ = writeln!(

@@ -445,3 +445,43 @@ fn criteria_are_judged_over_the_first_five_seconds_only() {
     assert!(!c.recorded_to_horizon);
     assert_eq!(c.met().map(|m| m.1), [true, false, true, true]);
 }
+
+#[test]
+fn a_report_scored_on_several_models_says_whose_terms_it_lists() {
+    let m = common::model("scenarios/models/baseline.ron");
+    let t = read_table(&common::path("tests/data/rise.csv")).unwrap();
+    let term = |name: &str, weighted: f64| sts_opt::objective::Term {
+        name: name.into(),
+        value: weighted,
+        weighted,
+    };
+    let score = sts_opt::objective::Score {
+        total: 2.25,
+        terms: vec![term("task", 1.0), term("metabolic", 0.5)],
+        simulated_time: 5.0,
+        reason: None,
+        friction_reversals: 0,
+        also_scored: vec![2.25],
+    };
+    let dir = common::Scratch::new("report-also");
+    write_report(&dir, &m, &t, Some(&score), &[], "test", None).unwrap();
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("total 2.250000"), "{md}");
+    assert!(
+        md.contains(&format!(
+            "The terms are this model's (`{}`: 1.500000 in all); the total combines that with the \
+             scenario's `also_scored_on` models' totals (2.250000)",
+            m.name
+        )),
+        "{md}"
+    );
+    // Scored on one model, the terms are the total and nothing more is said.
+    let single = sts_opt::objective::Score {
+        total: 1.5,
+        also_scored: Vec::new(),
+        ..score
+    };
+    write_report(&dir, &m, &t, Some(&single), &[], "test", None).unwrap();
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(!md.contains("also_scored_on"), "{md}");
+}
