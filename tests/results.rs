@@ -1,12 +1,13 @@
 //! The committed results reproduce: `eval results/<name>/best.par` gives the committed score
-//! bit-exactly, for the baseline and for the prosthesis model, and continuation steps 3, 12, 17,
+//! bit-exactly, for the baseline and for the prosthesis model, both meet the baseline's criteria
+//! over 0–5 s (the prosthesis model at half its time step too), and continuation steps 3, 12, 17,
 //! 22, 25, 27, 28, 36 and 39 reproduce and stand (step 29 reproduces its mean), and step 114h
 //! reproduces with its lifted foot striking the chair; step 120 reproduces and keeps the
 //! prosthetic foot down longer than step 117.
 
 mod common;
 
-use sts_opt::analysis::{column, ground_load};
+use sts_opt::analysis::{CRITERIA_HORIZON, column, criteria, ground_load};
 use sts_opt::output::{Table, read_table};
 
 /// The least value of a series (+∞ for none).
@@ -37,8 +38,8 @@ fn eval(
 /// Re-simulates `results/<name>/best.par`, checks the printed score against the committed
 /// `score.json` bit for bit, and checks how the trajectory splits the contact forces: the ground
 /// only pushes up, so a foot's ground load ([`ground_load`]: its vertical force less the chair's
-/// part) is never negative, and the seat touches nothing but the chair.
-fn eval_reproduces(name: &str) {
+/// part) is never negative, and the seat touches nothing but the chair. Returns the trajectory.
+fn eval_reproduces(name: &str) -> Table {
     let dir = common::path(&format!("results/{name}"));
     let out_dir = common::Scratch::new(&format!("results-{name}"));
     let printed = eval(&dir.join("best.par"), None, &out_dir);
@@ -62,16 +63,49 @@ fn eval_reproduces(name: &str) {
         seat, seat_chair,
         "the seat's vertical force is not all the chair's"
     );
+    trajectory
 }
 
 #[test]
-fn eval_of_the_committed_baseline_reproduces_its_score() {
-    eval_reproduces("baseline");
+fn eval_of_the_committed_baseline_reproduces_its_score_and_meets_the_criteria() {
+    let trajectory = eval_reproduces("baseline");
+    let c = criteria(&trajectory, CRITERIA_HORIZON).unwrap();
+    assert!(c.all_met(), "{c:?}");
 }
 
+/// The committed prosthesis result reproduces, and meets the baseline's criteria over 0–5 s at
+/// its model's time step and, re-simulated on that model alone, at half of it.
 #[test]
-fn eval_of_the_committed_prosthesis_result_reproduces_its_score() {
-    eval_reproduces("prosthesis");
+fn eval_of_the_committed_prosthesis_result_reproduces_its_score_and_meets_the_criteria() {
+    let trajectory = eval_reproduces("prosthesis");
+    let c = criteria(&trajectory, CRITERIA_HORIZON).unwrap();
+    assert!(c.all_met(), "{c:?}");
+    let out_dir = common::Scratch::new("results-prosthesis-half-step");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"))
+        .args([
+            "eval",
+            "results/prosthesis/best.par",
+            "--time-step",
+            "0.0000625",
+        ])
+        .arg("--out")
+        .arg(&*out_dir)
+        .arg("also_scored_on=[]")
+        .current_dir(common::path("."))
+        .output()
+        .unwrap();
+    let printed = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success() && printed.contains("all met"),
+        "{printed}"
+    );
+    let half = criteria(
+        &read_table(&out_dir.join("trajectory.csv")).unwrap(),
+        CRITERIA_HORIZON,
+    )
+    .unwrap();
+    assert!(half.all_met(), "{half:?}");
+    assert_ne!(half, c, "the half step re-simulated the same trajectory");
 }
 
 /// Re-simulates a continuation step's best with its scenario, checks that the printed score is
