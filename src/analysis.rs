@@ -350,19 +350,26 @@ pub const CRITERIA_MAX_SLIDE: f64 = 0.02;
 pub struct Criteria {
     /// The window's end (s).
     pub horizon: f64,
-    /// Whether the record reaches the horizon (a shorter one ended early, e.g. given up).
-    pub recorded_to_horizon: bool,
+    /// Time of the record's last frame (s): before the horizon for a rise given up or fallen.
+    pub record_end: f64,
     /// First time the pelvis is at or above [`STANDING_PELVIS_HEIGHT`] (s).
     pub reached_standing: Option<f64>,
-    /// Mean pelvis height over the window's last 0.5 s (m).
-    pub pelvis_height_at_horizon: f64,
-    /// Vertical ground load ([`ground_load`]) on each foot in the window's last frame (N).
-    pub foot_load_at_horizon: [f64; 2],
+    /// Mean pelvis height over the window's last 0.5 s (m); `None` if the record ends before
+    /// the horizon.
+    pub pelvis_height_at_horizon: Option<f64>,
+    /// Vertical ground load ([`ground_load`]) on each foot at the horizon (N), right then left;
+    /// `None` if the record ends before it.
+    pub foot_load_at_horizon: Option<[f64; 2]>,
     /// Largest horizontal displacement of each calcaneus from its start within the window (m).
     pub foot_slide: [f64; 2],
 }
 
 impl Criteria {
+    /// Whether the record reaches the horizon.
+    pub fn recorded_to_horizon(&self) -> bool {
+        self.record_end >= self.horizon - 1e-9
+    }
+
     /// The four criteria, each with whether it is met.
     pub fn met(&self) -> [(&'static str, bool); 4] {
         [
@@ -373,11 +380,13 @@ impl Criteria {
             ),
             (
                 "balanced to the horizon (recorded that long, pelvis ≥ 0.88 m over its last 0.5 s)",
-                self.recorded_to_horizon && self.pelvis_height_at_horizon >= STANDING_PELVIS_HEIGHT,
+                self.pelvis_height_at_horizon
+                    .is_some_and(|h| h >= STANDING_PELVIS_HEIGHT),
             ),
             (
                 "both feet on the ground at the horizon",
-                self.foot_load_at_horizon.iter().all(|&f| f > 0.0),
+                self.foot_load_at_horizon
+                    .is_some_and(|loads| loads.iter().all(|&f| f > 0.0)),
             ),
             (
                 "no foot slides more than 2 cm",
@@ -398,14 +407,15 @@ pub fn criteria(t: &Table, horizon: f64) -> Result<Criteria, String> {
     let time = column(t, "time")?;
     let ty = column(t, "pelvis_ty")?;
     let start = time.first().copied().unwrap_or(0.0);
+    let record_end = time.last().copied().unwrap_or(0.0);
+    let recorded = record_end >= horizon - 1e-9;
     let within = window(&time, start, horizon);
-    let last = window(&time, horizon - 0.5, horizon);
-    let end = within.last().copied();
-    let mut foot_load_at_horizon = [0.0; 2];
+    let at_horizon = within.last().copied().filter(|_| recorded);
+    let mut loads = [0.0; 2];
     let mut foot_slide = [0.0; 2];
     for (k, side) in ["r", "l"].iter().enumerate() {
         let load = ground_load(t, &format!("foot_{side}"))?;
-        foot_load_at_horizon[k] = end.map_or(0.0, |i| load[i]);
+        loads[k] = at_horizon.map_or(0.0, |i| load[i]);
         let (x, z) = (
             column(t, &format!("calcn_{side}_x"))?,
             column(t, &format!("calcn_{side}_z"))?,
@@ -417,34 +427,39 @@ pub fn criteria(t: &Table, horizon: f64) -> Result<Criteria, String> {
     }
     Ok(Criteria {
         horizon,
-        recorded_to_horizon: time.last().is_some_and(|&e| e >= horizon - 1e-9),
+        record_end,
         reached_standing: within
             .iter()
             .find(|&&i| ty[i] >= STANDING_PELVIS_HEIGHT)
             .map(|&i| time[i]),
-        pelvis_height_at_horizon: mean(&ty, &last),
-        foot_load_at_horizon,
+        pelvis_height_at_horizon: recorded
+            .then(|| mean(&ty, &window(&time, horizon - 0.5, horizon))),
+        foot_load_at_horizon: recorded.then_some(loads),
         foot_slide,
     })
 }
 
 /// The criteria's figures in one phrase, for `eval` and the report.
 pub fn criteria_figures(c: &Criteria) -> String {
+    let reach = c
+        .reached_standing
+        .map_or("the pelvis never at 0.88 m".to_string(), |t| {
+            format!("the pelvis at 0.88 m at {t:.3} s")
+        });
+    let standing = match (c.pelvis_height_at_horizon, c.foot_load_at_horizon) {
+        (Some(h), Some([right, left])) => format!(
+            "{h:.3} m over {:.1}–{:.1} s, vertical load right / left {right:.0} / {left:.0} N at \
+             {:.1} s",
+            c.horizon - 0.5,
+            c.horizon,
+            c.horizon
+        ),
+        _ => format!("the record ends at {:.3} s", c.record_end),
+    };
     format!(
-        "{}, {:.3} m over {:.1}–{:.1} s, vertical load right / left {:.0} / {:.0} N at {:.1} s, \
-         slides {:.1} / {:.1} mm",
-        c.reached_standing
-            .map_or("the pelvis never at 0.88 m".to_string(), |t| format!(
-                "the pelvis at 0.88 m at {t:.3} s"
-            )),
-        c.pelvis_height_at_horizon,
-        c.horizon - 0.5,
-        c.horizon,
-        c.foot_load_at_horizon[0],
-        c.foot_load_at_horizon[1],
-        c.horizon,
+        "{reach}, {standing}, slides {:.1} / {:.1} mm",
         c.foot_slide[0] * 1e3,
-        c.foot_slide[1] * 1e3,
+        c.foot_slide[1] * 1e3
     )
 }
 

@@ -397,9 +397,12 @@ fn criteria_are_judged_over_the_first_five_seconds_only() {
     );
     let c = criteria(&late, CRITERIA_HORIZON).unwrap();
     assert_eq!(c.reached_standing, Some(1.2));
-    assert!(c.recorded_to_horizon);
-    assert!((c.pelvis_height_at_horizon - 0.9).abs() < 1e-12, "{c:?}");
-    assert_eq!(c.foot_load_at_horizon, [500.0, 200.0]);
+    assert!(c.recorded_to_horizon() && c.record_end == 6.0, "{c:?}");
+    assert!(
+        (c.pelvis_height_at_horizon.unwrap() - 0.9).abs() < 1e-12,
+        "{c:?}"
+    );
+    assert_eq!(c.foot_load_at_horizon, Some([500.0, 200.0]));
     assert!(c.foot_slide[0] < 1e-12 && c.foot_slide[1] < 1e-12, "{c:?}");
     assert!(c.all_met(), "{c:?}");
     assert!(
@@ -436,14 +439,24 @@ fn criteria_are_judged_over_the_first_five_seconds_only() {
     let lifted = criteria_table(risen, still, |t| if t > 4.9 { 0.0 } else { 200.0 });
     let c = criteria(&lifted, CRITERIA_HORIZON).unwrap();
     assert_eq!(c.met().map(|m| m.1), [true, true, false, true]);
-    // A record that ends before the horizon (given up) is not balanced to it, even standing.
+    // A record that ends before the horizon (given up) is neither balanced to it nor loaded at
+    // it, even standing at its end; its figures say where it ends.
     let short = Table {
         labels: late.labels.clone(),
         rows: late.rows[..=300].to_vec(),
     };
     let c = criteria(&short, CRITERIA_HORIZON).unwrap();
-    assert!(!c.recorded_to_horizon);
-    assert_eq!(c.met().map(|m| m.1), [true, false, true, true]);
+    assert!(!c.recorded_to_horizon());
+    assert_eq!(
+        (c.pelvis_height_at_horizon, c.foot_load_at_horizon),
+        (None, None)
+    );
+    assert_eq!(c.met().map(|m| m.1), [true, false, false, true]);
+    assert!(
+        criteria_figures(&c).contains("the record ends at 3.000 s"),
+        "{}",
+        criteria_figures(&c)
+    );
 }
 
 #[test]
