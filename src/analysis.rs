@@ -401,6 +401,19 @@ impl Criteria {
     }
 }
 
+/// Largest horizontal distance (m) of the `side` (`r`, `l`) calcaneus from its first frame over
+/// the frames `idx`, from the columns `calcn_<side>_x` and `calcn_<side>_z`.
+pub fn calcaneus_slide(t: &Table, side: &str, idx: &[usize]) -> Result<f64, String> {
+    let (x, z) = (
+        column(t, &format!("calcn_{side}_x"))?,
+        column(t, &format!("calcn_{side}_z"))?,
+    );
+    Ok(idx
+        .iter()
+        .map(|&i| (x[i] - x[0]).hypot(z[i] - z[0]))
+        .fold(0.0, f64::max))
+}
+
 /// The criteria figures of a trajectory with columns `time`, `pelvis_ty`, `calcn_{r,l}_{x,z}`
 /// and the feet's forces ([`ground_load`]), over `0 ≤ t ≤ horizon` (s).
 pub fn criteria(t: &Table, horizon: f64) -> Result<Criteria, String> {
@@ -416,14 +429,7 @@ pub fn criteria(t: &Table, horizon: f64) -> Result<Criteria, String> {
     for (k, side) in ["r", "l"].iter().enumerate() {
         let load = ground_load(t, &format!("foot_{side}"))?;
         loads[k] = at_horizon.map_or(0.0, |i| load[i]);
-        let (x, z) = (
-            column(t, &format!("calcn_{side}_x"))?,
-            column(t, &format!("calcn_{side}_z"))?,
-        );
-        foot_slide[k] = within
-            .iter()
-            .map(|&i| (x[i] - x[0]).hypot(z[i] - z[0]))
-            .fold(0.0, f64::max);
+        foot_slide[k] = calcaneus_slide(t, side, &within)?;
     }
     Ok(Criteria {
         horizon,

@@ -103,14 +103,7 @@ pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
         let grf = ground_load(t, &format!("foot_{s}"))?;
         peak_grf[k] = peak(&grf, &motion);
         final_foot_load[k] = *grf.last().unwrap_or(&0.0);
-        let (x, z) = (
-            column(t, &format!("calcn_{s}_x"))?,
-            column(t, &format!("calcn_{s}_z"))?,
-        );
-        foot_slide[k] = whole
-            .iter()
-            .map(|&i| (x[i] - x[0]).hypot(z[i] - z[0]))
-            .fold(0.0, f64::max);
+        foot_slide[k] = calcaneus_slide(t, s, &whole)?;
         let knee = mcol(&format!("knee_angle_{s}"))?;
         peak_knee_moment[k] = peak(&knee, &motion).max(0.0);
         let hip = mcol(&format!("hip_flexion_{s}"))?;
