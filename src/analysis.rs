@@ -367,7 +367,7 @@ pub struct Criteria {
 impl Criteria {
     /// Whether the record reaches the horizon.
     pub fn recorded_to_horizon(&self) -> bool {
-        self.record_end >= self.horizon - 1e-9
+        reaches(self.record_end, self.horizon)
     }
 
     /// The four criteria, each with whether it is met.
@@ -401,6 +401,11 @@ impl Criteria {
     }
 }
 
+/// Whether a record ending at `record_end` (s) reaches `horizon` (s), to rounding.
+fn reaches(record_end: f64, horizon: f64) -> bool {
+    record_end >= horizon - 1e-9
+}
+
 /// Largest horizontal distance (m) of the `side` (`r`, `l`) calcaneus from its first frame over
 /// the frames `idx`, from the columns `calcn_<side>_x` and `calcn_<side>_z`.
 pub fn calcaneus_slide(t: &Table, side: &str, idx: &[usize]) -> Result<f64, String> {
@@ -421,7 +426,7 @@ pub fn criteria(t: &Table, horizon: f64) -> Result<Criteria, String> {
     let ty = column(t, "pelvis_ty")?;
     let start = time.first().copied().unwrap_or(0.0);
     let record_end = time.last().copied().unwrap_or(0.0);
-    let recorded = record_end >= horizon - 1e-9;
+    let recorded = reaches(record_end, horizon);
     let within = window(&time, start, horizon);
     let at_horizon = within.last().copied().filter(|_| recorded);
     let mut loads = [0.0; 2];

@@ -15,18 +15,19 @@ fn least(v: &[f64]) -> f64 {
     v.iter().copied().fold(f64::INFINITY, f64::min)
 }
 
-/// Runs `sts-opt eval PAR [--scenario S] --out OUT` and returns what it printed.
+/// Runs `sts-opt eval PAR [--scenario S] --out OUT [EXTRA...]` and returns what it printed.
 fn eval(
     par: &std::path::Path,
     scenario: Option<&std::path::Path>,
     out: &std::path::Path,
+    extra: &[&str],
 ) -> String {
     let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"));
     command.arg("eval").arg(par);
     if let Some(scenario) = scenario {
         command.arg("--scenario").arg(scenario);
     }
-    let output = command.arg("--out").arg(out).output().unwrap();
+    let output = command.arg("--out").arg(out).args(extra).output().unwrap();
     assert!(
         output.status.success(),
         "{}",
@@ -42,7 +43,7 @@ fn eval(
 fn eval_reproduces(name: &str) -> Table {
     let dir = common::path(&format!("results/{name}"));
     let out_dir = common::Scratch::new(&format!("results-{name}"));
-    let printed = eval(&dir.join("best.par"), None, &out_dir);
+    let printed = eval(&dir.join("best.par"), None, &out_dir, &[]);
     let committed: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("score.json")).unwrap()).unwrap();
     let total = committed["total"].as_f64().unwrap();
@@ -81,24 +82,13 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score_and_meets_the_cr
     let c = criteria(&trajectory, CRITERIA_HORIZON).unwrap();
     assert!(c.all_met(), "{c:?}");
     let out_dir = common::Scratch::new("results-prosthesis-half-step");
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"))
-        .args([
-            "eval",
-            "results/prosthesis/best.par",
-            "--time-step",
-            "0.0000625",
-        ])
-        .arg("--out")
-        .arg(&*out_dir)
-        .arg("also_scored_on=[]")
-        .current_dir(common::path("."))
-        .output()
-        .unwrap();
-    let printed = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        output.status.success() && printed.contains("all met"),
-        "{printed}"
+    let printed = eval(
+        &common::path("results/prosthesis/best.par"),
+        None,
+        &out_dir,
+        &["--time-step", "0.0000625", "also_scored_on=[]"],
     );
+    assert!(printed.contains("all met"), "{printed}");
     let half = criteria(
         &read_table(&out_dir.join("trajectory.csv")).unwrap(),
         CRITERIA_HORIZON,
@@ -124,6 +114,7 @@ fn replay_table(step: &str, ending: &str) -> Table {
         &dir.join("best.par"),
         Some(&common::path(&format!("scenarios/continuation/{step}.ron"))),
         &out_dir,
+        &[],
     );
     let history = std::fs::read_to_string(dir.join("history.csv")).unwrap();
     let best: f64 = history
@@ -490,6 +481,7 @@ fn continuation_step_120_reproduces_and_keeps_the_prosthetic_foot_down_longer_th
         &common::path("results/prosthesis/continuation/117_c7_rise_residual_small/best.par"),
         Some(&common::path("scenarios/continuation/120_c7_foot_down.ron")),
         &out,
+        &[],
     );
     assert!(
         printed.contains("calcn_l lifted more than 0.02 m"),
