@@ -1,6 +1,7 @@
 //! One evaluation: bind a parameter vector to the scenario's controller and prosthesis, simulate
 //! the rise from the settled seated state, and score it (on the scenario's model, and on each of
-//! its `also_scored_on` models, whose scores it combines: their mean or the worst).
+//! its `also_scored_on` models and under its `also_scored_with` perturbations, whose scores it
+//! combines: their mean or the worst).
 //! Deterministic: the same vector always gives the bitwise same score.
 
 use crate::model::Model;
@@ -15,6 +16,19 @@ pub struct Evaluator {
     template: Settled,
     /// One per `also_scored_on` model, in order.
     also: Vec<Settled>,
+    /// The other cases every candidate is scored in, in the order of `Score::also_scored`.
+    cases: Vec<Case>,
+}
+
+/// A case a candidate is scored in besides its own: an `also_scored_on` model, or an
+/// `also_scored_with` perturbation on the scenario's model.
+struct Case {
+    /// Index into `Evaluator::also`, or `None` for the scenario's model.
+    model: Option<usize>,
+    /// (parameter index, factor) pairs applied to the candidate (none for another model).
+    factors: Vec<(usize, f64)>,
+    /// What the case is, for messages: the model file or the perturbation.
+    name: String,
 }
 
 /// A model settled in the chair, cloned by every evaluation on it.
@@ -78,11 +92,39 @@ impl Evaluator {
             .cloned()
             .map(Settled::new)
             .collect();
+        let models = scenario
+            .spec
+            .also_scored_on
+            .iter()
+            .enumerate()
+            .map(|(i, path)| Case {
+                model: Some(i),
+                factors: Vec::new(),
+                name: path.clone(),
+            });
+        let perturbations = scenario.perturbations.iter().map(|factors| Case {
+            model: None,
+            factors: factors.clone(),
+            name: factors
+                .iter()
+                .map(|&(i, f)| format!("{} × {f}", scenario.params.params[i].name))
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+        let cases = models.chain(perturbations).collect();
         Self {
             scenario,
             template,
             also,
+            cases,
         }
+    }
+
+    /// The other cases every candidate is scored in, in the order of `Score::also_scored`:
+    /// each `also_scored_on` model's file, then each `also_scored_with` perturbation as
+    /// `name × factor`.
+    pub fn case_names(&self) -> Vec<&str> {
+        self.cases.iter().map(|c| c.name.as_str()).collect()
     }
 
     /// The scenario.
@@ -113,15 +155,15 @@ impl Evaluator {
     }
 
     /// The score on the scenario's model (recorded, if asked; its terms, time and friction
-    /// reversals are the ones reported), combined with the scores on the `also_scored_on`
-    /// models as `also_scored_as` says. Scores are never negative, so once the mean's sum so far
+    /// reversals are the ones reported), combined with the scores in the other cases (the
+    /// `also_scored_on` models, the `also_scored_with` perturbations) as `also_scored_as` says. Scores are never negative, so once the mean's sum so far
     /// exceeds the cutoff times the number of models, or one score the cutoff for the worst,
     /// the score does too and the rest are not simulated; each model's own cutoff is what is
     /// left of that sum, or the cutoff itself for the worst. With no other models this is the
     /// scenario model's score exactly (× 1 and ÷ 1 are exact).
     fn run(&self, x: &[f64], recording: Option<(&mut Table, u64)>, cutoff: Option<f64>) -> Score {
         let worst = self.scenario.spec.also_scored_as == Combine::Worst;
-        let models = (1 + self.also.len()) as f64;
+        let models = (1 + self.cases.len()) as f64;
         let budget = |sum: f64| {
             if worst {
                 cutoff
@@ -131,7 +173,9 @@ impl Evaluator {
         };
         let mut score = self.run_on(&self.template, x, recording, budget(0.0));
         let (mut sum, mut max) = (score.total, score.total);
-        for (settled, name) in self.also.iter().zip(&self.scenario.spec.also_scored_on) {
+        let mut perturbed = Vec::new();
+        for case in &self.cases {
+            let name = &case.name;
             if let Some(c) = cutoff {
                 let cut = if worst {
                     (max > c).then(|| format!("worst at least {max:.4}"))
@@ -145,7 +189,18 @@ impl Evaluator {
                     break;
                 }
             }
-            let other = self.run_on(settled, x, None, budget(sum));
+            let settled = case.model.map_or(&self.template, |i| &self.also[i]);
+            let candidate = if case.factors.is_empty() {
+                x
+            } else {
+                perturbed.clear();
+                perturbed.extend_from_slice(x);
+                for &(i, factor) in &case.factors {
+                    perturbed[i] *= factor;
+                }
+                &perturbed
+            };
+            let other = self.run_on(settled, candidate, None, budget(sum));
             sum += other.total;
             max = max.max(other.total);
             score.also_scored.push(other.total);

@@ -256,6 +256,12 @@ enum Command {
         /// Initial guess for every point: a .par file (its value column, the best individual).
         #[arg(long)]
         init: Option<PathBuf>,
+        /// Chain the points (one swept parameter): from the initial guess's value, the points
+        /// above it run upward and those below it downward, each from the best of the point
+        /// before it, the two chains side by side. For a result that a whole step away no
+        /// longer stands: each point re-tunes from its neighbour instead.
+        #[arg(long)]
+        chain: bool,
     },
     /// Run our CMA-ES on a standard test function from x0 ~ U[-4, 4]^n, sigma0 = 2, target 1e-8,
     /// once per seed (seeds 1..=K), so anyone can check the optimiser.
@@ -479,6 +485,88 @@ struct SweepRow {
     cost: f64,
     grf_doa: f64,
     knee_doa: f64,
+    /// Whether the point's best meets the baseline's criteria over 0–5 s (it stands).
+    meets_criteria: bool,
+}
+
+/// What every point of a sweep shares: the scenario file, its overrides, the scenario they
+/// load to (the initial guess) and the swept parameters' indices.
+struct SweepSetup<'a> {
+    scenario: &'a Path,
+    overrides: &'a [String],
+    base: sts_opt::scenario::Scenario,
+    indices: Vec<usize>,
+    root: PathBuf,
+}
+
+impl SweepSetup<'_> {
+    /// The folder of point `k`.
+    fn point_dir(&self, k: usize) -> PathBuf {
+        self.root
+            .join(&self.base.spec.name)
+            .join(format!("point-{k}"))
+    }
+
+    /// Optimises point `k` (the swept values `point`) from `start` (a full parameter vector):
+    /// writes its start, the swept values locked (std 0), as the point's `start.par`, loads
+    /// the scenario with that as its init file (so the point's `scenario.ron` names where it
+    /// began), runs it and scores its best; returns the outcome and the best vector.
+    fn run_point(
+        &self,
+        k: usize,
+        point: &[f64],
+        start: &[f64],
+        interrupt: &Arc<AtomicBool>,
+    ) -> Result<(SweepRow, Vec<f64>)> {
+        let mut values = start.to_vec();
+        let mut stds: Vec<f64> = self.base.params.params.iter().map(|p| p.std).collect();
+        for (&i, &v) in self.indices.iter().zip(point) {
+            values[i] = v;
+            stds[i] = 0.0;
+        }
+        let dir = self.point_dir(k);
+        std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+        let start_par = dir.join("start.par");
+        let par = ParFile::new(&self.base.params, &values, &values, &stds);
+        write_atomic(&start_par, par.to_text().as_bytes())?;
+        let mut overrides = self.overrides.to_vec();
+        overrides.push(format!(
+            "optimizer.init_file={:?}",
+            start_par.display().to_string()
+        ));
+        overrides.push("optimizer.init_use_values=true".into());
+        let s = load_scenario(self.scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let dir = create_run_dir(&s, &self.root, &format!("point-{k}"))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut cp = initial_checkpoint(&s);
+        let model = s.model.clone();
+        let ev = Evaluator::new(s);
+        drive(&mut cp, &ev, &dir, Reporter::Quiet, interrupt)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let best = cp.best.context("no generation ran")?;
+        let (score, table) = ev.evaluate_recorded(&best.x, 10);
+        let (a, _) = sts_opt::report::analyse(&model, &table).map_err(|e| anyhow::anyhow!(e))?;
+        let meets_criteria = a.criteria.as_ref().is_some_and(|c| c.all_met());
+        println!(
+            "  point {k} {point:?}: cost {:.6}, GRF DoA {:.1} %, knee moment DoA {:.1} %, {}",
+            score.total,
+            a.grf_doa,
+            a.knee_doa,
+            if meets_criteria {
+                "meets the criteria"
+            } else {
+                "does not meet the criteria"
+            }
+        );
+        let row = SweepRow {
+            point: point.to_vec(),
+            cost: score.total,
+            grf_doa: a.grf_doa,
+            knee_doa: a.knee_doa,
+            meets_criteria,
+        };
+        Ok((row, best.x))
+    }
 }
 
 fn sweep(
@@ -487,6 +575,7 @@ fn sweep(
     name: Option<String>,
     results: &Path,
     init: Option<PathBuf>,
+    chain: bool,
 ) -> Result<()> {
     use rayon::prelude::*;
     let mut overrides: Vec<String> = Vec::new();
@@ -502,6 +591,12 @@ fn sweep(
     }
     if axis_args.is_empty() {
         bail!("sweep needs at least one NAME=START:STOP:STEP");
+    }
+    if chain && axis_args.len() > 1 {
+        bail!(
+            "--chain sweeps one parameter; {} were given",
+            axis_args.len()
+        );
     }
     if let Some(init) = init {
         let abs =
@@ -548,73 +643,104 @@ fn sweep(
     }
     let points = sts_opt::sweep::grid(&axes);
     let name = name.unwrap_or_else(default_run_name);
-    let root = results.join("sweeps").join(&name);
+    let setup = SweepSetup {
+        scenario,
+        overrides: &overrides,
+        root: results.join("sweeps").join(&name),
+        indices,
+        base,
+    };
+    if let Some(k) =
+        (0..points.len()).find(|&k| setup.point_dir(k).join("checkpoint.json").exists())
+    {
+        bail!(
+            "{} already holds a run; choose another --name",
+            setup.point_dir(k).display()
+        );
+    }
     println!(
-        "sweep `{name}`: {} points of {} -> {}",
+        "sweep `{name}`: {} points of {}{} -> {}",
         points.len(),
         axes.iter()
             .map(|a| a.name.as_str())
             .collect::<Vec<_>>()
             .join(" × "),
-        root.display()
+        if chain {
+            " chained (each from its neighbour's best)"
+        } else {
+            ""
+        },
+        setup.root.display()
     );
     let interrupt = Arc::new(AtomicBool::new(false));
-    let rows: Vec<Result<SweepRow>> = points
-        .par_iter()
-        .enumerate()
-        .map(|(k, point)| {
-            let mut s = base.clone();
-            for (&i, &v) in indices.iter().zip(point) {
-                s.params.params[i].mean = v;
-                s.params.params[i].std = 0.0;
-            }
-            let dir = create_run_dir(&s, &root, &format!("point-{k}"))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let mut cp = initial_checkpoint(&s);
-            let model = s.model.clone();
-            let ev = Evaluator::new(s);
-            drive(&mut cp, &ev, &dir, Reporter::Quiet, &interrupt)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let best = cp.best.context("no generation ran")?;
-            let (score, table) = ev.evaluate_recorded(&best.x, 10);
-            let (a, _) =
-                sts_opt::report::analyse(&model, &table).map_err(|e| anyhow::anyhow!(e))?;
-            println!(
-                "  point {k} {point:?}: cost {:.6}, GRF DoA {:.1} %, knee moment DoA {:.1} %",
-                score.total, a.grf_doa, a.knee_doa
-            );
-            Ok(SweepRow {
-                point: point.clone(),
-                cost: score.total,
-                grf_doa: a.grf_doa,
-                knee_doa: a.knee_doa,
+    let guess = setup.base.params.means();
+    let rows: Vec<Result<SweepRow>> = if chain {
+        let start = guess[setup.indices[0]];
+        let values: Vec<f64> = points.iter().map(|p| p[0]).collect();
+        let chains = sts_opt::sweep::chains(&values, start);
+        let mut rows: Vec<(usize, Result<SweepRow>)> = chains
+            .par_iter()
+            .flat_map_iter(|order| {
+                let mut from = guess.clone();
+                let mut failed = false;
+                order
+                    .iter()
+                    .map(|&k| {
+                        let outcome = if failed {
+                            Err(anyhow::anyhow!("point {k}: the point before it failed"))
+                        } else {
+                            setup.run_point(k, &points[k], &from, &interrupt)
+                        };
+                        let row = outcome.map(|(row, best)| {
+                            from = best;
+                            row
+                        });
+                        failed = row.is_err();
+                        (k, row)
+                    })
+                    .collect::<Vec<_>>()
             })
-        })
-        .collect();
+            .collect();
+        rows.sort_by_key(|(k, _)| *k);
+        rows.into_iter().map(|(_, r)| r).collect()
+    } else {
+        points
+            .par_iter()
+            .enumerate()
+            .map(|(k, point)| Ok(setup.run_point(k, point, &guess, &interrupt)?.0))
+            .collect()
+    };
     let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
     let mut csv = axes
         .iter()
         .map(|a| a.name.clone())
         .collect::<Vec<_>>()
         .join(",");
-    csv.push_str(",cost,grf_doa_percent,knee_moment_doa_percent\n");
+    csv.push_str(",cost,grf_doa_percent,knee_moment_doa_percent,meets_criteria\n");
     for SweepRow {
         point: p,
         cost,
         grf_doa: g,
         knee_doa: kd,
+        meets_criteria,
     } in &rows
     {
         csv.push_str(&format!(
-            "{},{cost:?},{g:?},{kd:?}\n",
+            "{},{cost:?},{g:?},{kd:?},{meets_criteria}\n",
             p.iter()
                 .map(|v| format!("{v:?}"))
                 .collect::<Vec<_>>()
                 .join(",")
         ));
     }
+    let root = &setup.root;
     write_atomic(&root.join("sweep.csv"), csv.as_bytes())?;
     let x: Vec<f64> = rows.iter().map(|r| r.point[0]).collect();
+    let standing: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.meets_criteria)
+        .map(|r| r.point[0])
+        .collect();
     let chart = |title: &str, unit: &str, y: Vec<f64>| sts_opt::svg::Chart {
         title: title.into(),
         x_label: axes[0].name.clone(),
@@ -625,11 +751,15 @@ fn sweep(
             y,
             dashed: false,
         }],
-        markers: vec![],
+        markers: standing.clone(),
     };
     let svg = sts_opt::svg::grid(
         &[
-            chart("cost", "score", rows.iter().map(|r| r.cost).collect()),
+            chart(
+                "cost (vertical lines: points that meet the criteria)",
+                "score",
+                rows.iter().map(|r| r.cost).collect(),
+            ),
             chart(
                 "vertical GRF asymmetry",
                 "%",
@@ -1013,8 +1143,9 @@ fn run(cli: Cli) -> Result<()> {
             name,
             results,
             init,
+            chain,
         } => {
-            sweep(&scenario, &args, name, &results, init)?;
+            sweep(&scenario, &args, name, &results, init, chain)?;
         }
         Command::Report {
             input,
@@ -1121,13 +1252,9 @@ fn run(cli: Cli) -> Result<()> {
             for t in &score.terms {
                 println!("  {:<20} {:>14.6} -> {:.6}", t.name, t.value, t.weighted);
             }
-            for (total, model) in score
-                .also_scored
-                .iter()
-                .zip(&ev.scenario().spec.also_scored_on)
-            {
+            for (total, case) in score.also_scored.iter().zip(ev.case_names()) {
                 println!(
-                    "  also scored on {model}: {total:?} (the score is the {})",
+                    "  also scored on {case}: {total:?} (the score is the {})",
                     match ev.scenario().spec.also_scored_as {
                         sts_opt::scenario::Combine::Mean => "mean",
                         sts_opt::scenario::Combine::Worst => "worst",

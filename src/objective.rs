@@ -379,7 +379,7 @@ pub struct Term {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Score {
     /// Sum of the weighted terms (or the failure score), combined with `also_scored` where a
-    /// scenario scores on several models.
+    /// scenario scores on several models or under perturbations.
     pub total: f64,
     /// Per-term breakdown.
     pub terms: Vec<Term>,
@@ -391,10 +391,10 @@ pub struct Score {
     /// a numerical-health figure, not a term; a rise whose feet chatter is not to be trusted.
     #[serde(default)]
     pub friction_reversals: u64,
-    /// Totals on the scenario's `also_scored_on` models, in their order; `total` then combines
-    /// the scenario model's own total (the sum of `terms`) with these as `also_scored_as` says
-    /// (their mean or the worst). Shorter than the list when the candidate was cut before the
-    /// last.
+    /// Totals on the scenario's `also_scored_on` models, then under its `also_scored_with`
+    /// perturbations, in their order; `total` then combines the scenario model's own total (the
+    /// sum of `terms`) with these as `also_scored_as` says (their mean or the worst). Shorter
+    /// than the list when the candidate was cut before the last.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub also_scored: Vec<f64>,
 }

@@ -625,8 +625,9 @@ fn markdown(
             let _ = writeln!(
                 s,
                 "\nThe terms are this model's (`{}`: {own:.6} in all); the total combines that \
-                 with the scenario's `also_scored_on` models' totals ({}), as its \
-                 `also_scored_as` says (the mean, or the worst).",
+                 with the totals on the scenario's `also_scored_on` models and under its \
+                 `also_scored_with` perturbations ({}), as its `also_scored_as` says (the mean, \
+                 or the worst).",
                 model.name,
                 others.join(", ")
             );

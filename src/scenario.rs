@@ -12,6 +12,7 @@ use crate::reflex::{
     VestibularSource,
 };
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -218,7 +219,16 @@ pub struct ScenarioSpec {
     /// must have the same DoFs, muscles, actuators and passive joints, by name and in order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub also_scored_on: Vec<String>,
-    /// How the totals on `model` and the `also_scored_on` models combine into the score.
+    /// Perturbations every candidate is also scored under, on `model`, for a result that does
+    /// not rest on a knife edge: each maps parameter names to factors (`{"prosthesis.knee.stiffness":
+    /// 1.05}`: that stiffness 5 % stiffer), the candidate's values of those parameters are
+    /// multiplied by them, locked ones included, and the total under each perturbation joins
+    /// the `also_scored_on` totals in the score (`also_scored_as`). Factors are finite and
+    /// positive, so a bound of 0 (a stiffness) is never crossed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub also_scored_with: Vec<BTreeMap<String, f64>>,
+    /// How the totals on `model`, the `also_scored_on` models and the `also_scored_with`
+    /// perturbations combine into the score.
     #[serde(default, skip_serializing_if = "Combine::is_mean")]
     pub also_scored_as: Combine,
     /// Controller.
@@ -336,6 +346,8 @@ pub struct Scenario {
     pub model: Arc<Model>,
     /// The `also_scored_on` models, in order.
     pub also_models: Vec<Arc<Model>>,
+    /// The `also_scored_with` perturbations, in order: (parameter index, factor) pairs.
+    pub perturbations: Vec<Vec<(usize, f64)>>,
     /// Free parameters.
     pub params: ParameterSpace,
     /// Controller layout.
@@ -718,6 +730,8 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         build_parameters(&spec, &model).map_err(|(needle, msg)| fail(&needle, msg))?;
     Measures::new(&spec.objective, &model).map_err(|e| fail("objective", e.to_string()))?;
     check_settings(&spec).map_err(|(needle, msg)| fail(&needle, msg))?;
+    let perturbations = resolve_perturbations(&spec.also_scored_with, &params)
+        .map_err(|(needle, msg)| fail(&needle, msg))?;
     let mut params = params;
     let mut init_report = crate::params::InitReport::default();
     if let Some(init) = &spec.optimizer.init_file {
@@ -740,12 +754,49 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         model_path,
         model: Arc::new(model),
         also_models,
+        perturbations,
         params,
         layout,
         prosthesis,
         init_report,
         overrides: overrides.to_vec(),
     })
+}
+
+/// The `also_scored_with` perturbations as (parameter index, factor) pairs; a name that is no
+/// parameter, or a factor that is not finite and positive, is refused (located at the name).
+fn resolve_perturbations(
+    perturbations: &[BTreeMap<String, f64>],
+    params: &ParameterSpace,
+) -> Result<Vec<Vec<(usize, f64)>>, Problem> {
+    perturbations
+        .iter()
+        .map(|factors| {
+            factors
+                .iter()
+                .map(|(name, &factor)| {
+                    let i = params.index(name).ok_or_else(|| {
+                        (
+                            format!("\"{name}\""),
+                            format!(
+                                "also_scored_with: `{name}` is not a parameter of this scenario"
+                            ),
+                        )
+                    })?;
+                    if !(factor.is_finite() && factor > 0.0) {
+                        return Err((
+                            format!("\"{name}\""),
+                            format!(
+                                "also_scored_with: the factor of `{name}` is {factor}; expected a \
+                                 finite number above 0"
+                            ),
+                        ));
+                    }
+                    Ok((i, factor))
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// Loads an `also_scored_on` model and checks that the scenario's parameters mean the same on

@@ -1,5 +1,6 @@
 //! Parameter sweeps: `name=START:STOP:STEP` ranges expanded into a grid of locked values, each
-//! point re-optimised from the same initial guess; results tabulated and plotted.
+//! point re-optimised from the same initial guess, or, chained, from its neighbour's best;
+//! results tabulated and plotted.
 
 /// One swept parameter and its values.
 #[derive(Debug, Clone, PartialEq)]
@@ -87,4 +88,18 @@ pub fn grid(axes: &[SweepAxis]) -> Vec<Vec<f64>> {
             .collect();
     }
     points
+}
+
+/// The order a chained sweep of one axis runs its `values` (ascending) in, from an initial guess
+/// at `start`: the indices of the values at or above `start`, upward, and those below it,
+/// downward. Each chain's first point starts from the initial guess and every later one from
+/// the best of the point before it, so no point is more than one step from where it starts
+/// and the two chains can run side by side.
+pub fn chains(values: &[f64], start: f64) -> [Vec<usize>; 2] {
+    let up = (0..values.len()).filter(|&k| values[k] >= start).collect();
+    let down = (0..values.len())
+        .rev()
+        .filter(|&k| values[k] < start)
+        .collect();
+    [up, down]
 }

@@ -483,7 +483,8 @@ fn a_report_scored_on_several_models_says_whose_terms_it_lists() {
     assert!(
         md.contains(&format!(
             "The terms are this model's (`{}`: 1.500000 in all); the total combines that with the \
-             scenario's `also_scored_on` models' totals (2.250000)",
+             totals on the scenario's `also_scored_on` models and under its `also_scored_with` \
+             perturbations (2.250000)",
             m.name
         )),
         "{md}"

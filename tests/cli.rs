@@ -344,9 +344,13 @@ fn sweep_runs_each_point_and_rejects_bad_ranges() {
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(
         lines[0],
-        "prosthesis.knee.stiffness,cost,grf_doa_percent,knee_moment_doa_percent"
+        "prosthesis.knee.stiffness,cost,grf_doa_percent,knee_moment_doa_percent,meets_criteria"
     );
     assert_eq!(lines.len(), 4);
+    assert!(
+        lines[1..].iter().all(|l| l.ends_with(",false")),
+        "0.1 s of rising meets no criterion: {csv}"
+    );
     assert!(
         lines[3].starts_with("0.30000000000000004,") || lines[3].starts_with("0.3,"),
         "{}",
@@ -365,6 +369,69 @@ fn sweep_runs_each_point_and_rejects_bad_ranges() {
         .unwrap();
     let f: Vec<&str> = line.split_whitespace().collect();
     assert_eq!((f[1], f[3]), ("0.1", "0.0"));
+    // Unchained, every point starts from the initial guess (the scenario's init file).
+    let start = |sweep: &str, k: usize| {
+        let path = root.join(format!("sweeps/{sweep}/prosthesis/point-{k}/start.par"));
+        sts_opt::params::ParFile::parse(&std::fs::read_to_string(&path).unwrap(), "start.par")
+            .unwrap()
+    };
+    let guess = sts_opt::params::ParFile::parse(
+        &std::fs::read_to_string(common::path("results/prosthesis/best.par")).unwrap(),
+        "best.par",
+    )
+    .unwrap();
+    let others = |par: &sts_opt::params::ParFile| -> Vec<(String, f64)> {
+        par.entries
+            .iter()
+            .filter(|e| e.name != "prosthesis.knee.stiffness")
+            .map(|e| (e.name.clone(), e.value))
+            .collect()
+    };
+    assert_eq!(others(&start("s", 2)), others(&guess));
+    assert!(
+        std::fs::read_to_string(root.join("sweeps/s/prosthesis/point-2/scenario.ron"))
+            .unwrap()
+            .contains("point-2/start.par"),
+        "the point's scenario names its start"
+    );
+    // Chained, each point after the first starts from the best of the point before it.
+    let out = sts_opt(&[
+        "sweep",
+        "scenarios/prosthesis.ron",
+        "prosthesis.knee.stiffness=0.1:0.2:0.1",
+        "objective.duration=0.1",
+        "optimizer.generations=1",
+        "optimizer.batch=1",
+        "optimizer.population=4",
+        "--chain",
+        "--name",
+        "c",
+        "--results",
+        root.to_str().unwrap(),
+    ]);
+    assert_succeeded(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("chained"));
+    let best0 = sts_opt::params::ParFile::parse(
+        &std::fs::read_to_string(root.join("sweeps/c/prosthesis/point-0/best.par")).unwrap(),
+        "best.par",
+    )
+    .unwrap();
+    assert_eq!(others(&start("c", 0)), others(&guess));
+    assert_eq!(others(&start("c", 1)), others(&best0));
+    assert_ne!(others(&best0), others(&guess), "the first point moved");
+    // The same name again is refused before anything is overwritten.
+    let again = sts_opt(&[
+        "sweep",
+        "scenarios/prosthesis.ron",
+        "prosthesis.knee.stiffness=0.1:0.2:0.1",
+        "--chain",
+        "--name",
+        "c",
+        "--results",
+        root.to_str().unwrap(),
+    ]);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
     for (arg, message) in [
         (
             "prosthesis.knee.stiffness=0.1:0.3:0",
@@ -375,14 +442,15 @@ fn sweep_runs_each_point_and_rejects_bad_ranges() {
             "prosthesis.kne.stiffness=0.1:0.3:0.1",
             "unknown parameter `prosthesis.kne.stiffness`",
         ),
+        (
+            "prosthesis.knee.stiffness=0.1:0.3:0.1 prosthesis.knee.damping=0:0.1:0.1 --chain",
+            "--chain sweeps one parameter; 2 were given",
+        ),
     ] {
-        let out = sts_opt(&[
-            "sweep",
-            "scenarios/prosthesis.ron",
-            arg,
-            "--results",
-            root.to_str().unwrap(),
-        ]);
+        let mut args = vec!["sweep", "scenarios/prosthesis.ron"];
+        args.extend(arg.split(' '));
+        args.extend(["--results", root.to_str().unwrap()]);
+        let out = sts_opt(&args);
         assert!(!out.status.success());
         assert!(
             String::from_utf8_lossy(&out.stderr).contains(message),

@@ -1658,7 +1658,7 @@ fn a_symmetric_result_initialises_both_sides_of_the_prosthesis_scenario() {
 
 #[test]
 fn sweep_ranges_expand_and_bad_ones_are_refused() {
-    use sts_opt::sweep::{grid, parse_axis};
+    use sts_opt::sweep::{chains, grid, parse_axis};
     let a = parse_axis("prosthesis.knee.stiffness=0.1:0.5:0.1").unwrap();
     assert_eq!(a.name, "prosthesis.knee.stiffness");
     assert_eq!(a.values.len(), 5);
@@ -1692,6 +1692,12 @@ fn sweep_ranges_expand_and_bad_ones_are_refused() {
     assert_eq!(thesis, vec![0.0, 0.1432, 0.2864]);
     let exponent = parse_axis("k=0:3e-1:1e-1").unwrap().values;
     assert_eq!(exponent.len(), 4, "exponent notation expands as before");
+    // Chained from 0.037: up from 0.1, down from 0; from either end, one chain.
+    let values = [0.0, 0.1, 0.2, 0.3];
+    assert_eq!(chains(&values, 0.037), [vec![1, 2, 3], vec![0]]);
+    assert_eq!(chains(&values, 0.1), [vec![1, 2, 3], vec![0]]);
+    assert_eq!(chains(&values, 0.0), [vec![0, 1, 2, 3], vec![]]);
+    assert_eq!(chains(&values, 0.5), [vec![], vec![3, 2, 1, 0]]);
 }
 
 #[test]
@@ -2044,6 +2050,59 @@ fn also_scored_on_models_combine_into_the_score() {
     .unwrap_err();
     assert!(
         e.message.contains("also_scored_on model") && e.message.contains("other muscles"),
+        "{e}"
+    );
+}
+
+#[test]
+fn perturbations_are_scored_and_combine_into_the_score() {
+    let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
+    let scenario = |extra: &[&str]| quick(step, &[&["objective.duration=0.255"], extra].concat());
+    let own = scenario(&[]);
+    let x = own.params.means();
+    // Locked or free, a perturbation applies all the same.
+    let knee = own.params.index("prosthesis.knee.stiffness").unwrap();
+    let name = own.params.params[knee].name.clone();
+    let on_own = Evaluator::new(own.clone()).evaluate(&x);
+    let mut stiffer = x.clone();
+    stiffer[knee] *= 1.5;
+    let on_stiffer = Evaluator::new(own).evaluate(&stiffer);
+    assert_ne!(on_own.total, on_stiffer.total, "the perturbation matters");
+
+    let setting = format!("also_scored_with=[{{{name:?}: 1.5}}]");
+    let mean = Evaluator::new(scenario(&[&setting]));
+    assert_eq!(mean.case_names(), vec![format!("{name} × 1.5")]);
+    let score = mean.evaluate(&x);
+    assert_eq!(score.total, (on_own.total + on_stiffer.total) / 2.0);
+    assert_eq!(score.also_scored, vec![on_stiffer.total]);
+    assert_eq!(
+        score.terms, on_own.terms,
+        "the terms are the unperturbed run's"
+    );
+    let worst = Evaluator::new(scenario(&[&setting, "also_scored_as=Worst"]));
+    assert_eq!(worst.evaluate(&x).total, on_own.total.max(on_stiffer.total));
+    // A factor of 1 is the unperturbed run, bit for bit.
+    let unit = Evaluator::new(scenario(&[&format!(
+        "also_scored_with=[{{{name:?}: 1.0}}]"
+    )]));
+    assert_eq!(unit.evaluate(&x).also_scored, vec![on_own.total]);
+
+    // A name that is no parameter, and a factor that is not above 0, are refused where the
+    // scenario writes them.
+    let refused = |set: &str| {
+        let patch = format!("ScenarioPatch(\n    base: \"BASE\",\n    set: {{ {set} }},\n)");
+        load_patch("perturbation", &patch).unwrap_err()
+    };
+    let e = refused(r#""also_scored_with": [{"phase1.nothing": 1.1}]"#);
+    assert_eq!((e.line, e.column), (3, 34), "{e}");
+    assert!(
+        e.message.contains("`phase1.nothing` is not a parameter"),
+        "{e}"
+    );
+    let e = refused(r#""also_scored_with": [{"transition": 0.0}]"#);
+    assert_eq!((e.line, e.column), (3, 34), "{e}");
+    assert!(
+        e.message.contains("expected a finite number above 0"),
         "{e}"
     );
 }
