@@ -238,9 +238,10 @@ enum Command {
         scenario: Option<PathBuf>,
     },
     /// Sweep prosthesis (or any) parameters: each NAME=START:STOP:STEP value is locked and
-    /// everything else re-optimised from the same initial guess; points run in parallel; writes
-    /// sweep.csv and sweep.svg (cost, GRF asymmetry and knee-moment asymmetry against the value)
-    /// into results/sweeps/<name>/.
+    /// everything else re-optimised from the same initial guess (or, --chain, from the
+    /// neighbouring point's best); points run in parallel, sharing the cores; writes sweep.csv
+    /// and sweep.svg (cost, GRF asymmetry and knee-moment asymmetry against the value) into
+    /// results/sweeps/<name>/. Ctrl-C checkpoints the running points; --resume continues.
     Sweep {
         /// Scenario file.
         scenario: PathBuf,
@@ -262,6 +263,11 @@ enum Command {
         /// longer stands: each point re-tunes from its neighbour instead.
         #[arg(long)]
         chain: bool,
+        /// Continue the sweep `--name` stopped by Ctrl-C or a kill: give the same command line
+        /// and --resume. Finished points are read back, an interrupted point continues from its
+        /// checkpoint, the rest run; the table equals an uninterrupted sweep's.
+        #[arg(long, requires = "name")]
+        resume: bool,
     },
     /// Run our CMA-ES on a standard test function from x0 ~ U[-4, 4]^n, sigma0 = 2, target 1e-8,
     /// once per seed (seeds 1..=K), so anyone can check the optimiser.
@@ -489,14 +495,26 @@ struct SweepRow {
     meets_criteria: bool,
 }
 
+/// How a sweep starts: the initial guess, whether points chain, whether it continues a stopped
+/// sweep.
+struct SweepStart {
+    init: Option<PathBuf>,
+    chain: bool,
+    resume: bool,
+}
+
 /// What every point of a sweep shares: the scenario file, its overrides, the scenario they
-/// load to (the initial guess) and the swept parameters' indices.
+/// load to (the initial guess), the swept parameters' indices, each point's worker threads
+/// (the cores shared among the points that run side by side) and whether points with a
+/// checkpoint continue from it.
 struct SweepSetup<'a> {
     scenario: &'a Path,
     overrides: &'a [String],
     base: sts_opt::scenario::Scenario,
     indices: Vec<usize>,
     root: PathBuf,
+    threads: usize,
+    resume: bool,
 }
 
 impl SweepSetup<'_> {
@@ -510,14 +528,19 @@ impl SweepSetup<'_> {
     /// Optimises point `k` (the swept values `point`) from `start` (a full parameter vector):
     /// writes its start, the swept values locked (std 0), as the point's `start.par`, loads
     /// the scenario with that as its init file (so the point's `scenario.ron` names where it
-    /// began), runs it and scores its best; returns the outcome and the best vector.
+    /// began), runs it (on resume, from its checkpoint where it has one) and scores its best;
+    /// returns the outcome and the best vector, or None when interrupted (before it started,
+    /// or checkpointed after a generation).
     fn run_point(
         &self,
         k: usize,
         point: &[f64],
         start: &[f64],
         interrupt: &Arc<AtomicBool>,
-    ) -> Result<(SweepRow, Vec<f64>)> {
+    ) -> Result<Option<(SweepRow, Vec<f64>)>> {
+        if interrupt.load(Ordering::SeqCst) {
+            return Ok(None);
+        }
         let mut values = start.to_vec();
         let mut stds: Vec<f64> = self.base.params.params.iter().map(|p| p.std).collect();
         for (&i, &v) in self.indices.iter().zip(point) {
@@ -535,14 +558,36 @@ impl SweepSetup<'_> {
             start_par.display().to_string()
         ));
         overrides.push("optimizer.init_use_values=true".into());
-        let s = load_scenario(self.scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let dir = create_run_dir(&s, &self.root, &format!("point-{k}"))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let mut cp = initial_checkpoint(&s);
+        let mut s = load_scenario(self.scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+        s.spec.optimizer.threads = self.threads;
+        let (dir, mut cp) = if self.resume && dir.join("checkpoint.json").exists() {
+            let cp = read_checkpoint(&dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+            if cp.scenario_hash != s.hash {
+                bail!(
+                    "{}: its checkpoint is of another scenario (hash {:016x}, this command's {:016x}); --resume needs the command line the sweep started with",
+                    dir.display(),
+                    cp.scenario_hash,
+                    s.hash
+                );
+            }
+            (dir, cp)
+        } else {
+            let dir = create_run_dir(&s, &self.root, &format!("point-{k}"))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let cp = initial_checkpoint(&s);
+            (dir, cp)
+        };
         let model = s.model.clone();
         let ev = Evaluator::new(s);
-        drive(&mut cp, &ev, &dir, Reporter::Quiet, interrupt)
+        let outcome = drive(&mut cp, &ev, &dir, Reporter::Quiet, interrupt)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if outcome == Outcome::Interrupted {
+            println!(
+                "  point {k} {point:?}: interrupted after {} evaluations, checkpointed",
+                cp.evaluations
+            );
+            return Ok(None);
+        }
         let best = cp.best.context("no generation ran")?;
         let (score, table) = ev.evaluate_recorded(&best.x, 10);
         let (a, _) = sts_opt::report::analyse(&model, &table).map_err(|e| anyhow::anyhow!(e))?;
@@ -565,7 +610,7 @@ impl SweepSetup<'_> {
             knee_doa: a.knee_doa,
             meets_criteria,
         };
-        Ok((row, best.x))
+        Ok(Some((row, best.x)))
     }
 }
 
@@ -574,9 +619,13 @@ fn sweep(
     args: &[String],
     name: Option<String>,
     results: &Path,
-    init: Option<PathBuf>,
-    chain: bool,
+    start: SweepStart,
 ) -> Result<()> {
+    let SweepStart {
+        init,
+        chain,
+        resume,
+    } = start;
     use rayon::prelude::*;
     let mut overrides: Vec<String> = Vec::new();
     let mut axis_args = Vec::new();
@@ -607,7 +656,6 @@ fn sweep(
         ));
         overrides.push("optimizer.init_use_values=true".into());
     }
-    overrides.push("optimizer.threads=1".into());
     let base = load_scenario(scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
     let axes = axis_args
         .iter()
@@ -643,18 +691,34 @@ fn sweep(
     }
     let points = sts_opt::sweep::grid(&axes);
     let name = name.unwrap_or_else(default_run_name);
+    let guess = base.params.means();
+    // The cores are shared among the points that run side by side: the two chains, or every
+    // point unchained (results do not depend on the thread count).
+    let side_by_side = if chain {
+        let values: Vec<f64> = points.iter().map(|p| p[0]).collect();
+        sts_opt::sweep::chains(&values, guess[indices[0]])
+            .iter()
+            .filter(|c| !c.is_empty())
+            .count()
+    } else {
+        points.len()
+    };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let setup = SweepSetup {
         scenario,
         overrides: &overrides,
         root: results.join("sweeps").join(&name),
         indices,
         base,
+        threads: (cores / side_by_side.max(1)).max(1),
+        resume,
     };
-    if let Some(k) =
-        (0..points.len()).find(|&k| setup.point_dir(k).join("checkpoint.json").exists())
+    if !resume
+        && let Some(k) =
+            (0..points.len()).find(|&k| setup.point_dir(k).join("checkpoint.json").exists())
     {
         bail!(
-            "{} already holds a run; choose another --name",
+            "{} already holds a run; choose another --name, or add --resume to continue it",
             setup.point_dir(k).display()
         );
     }
@@ -673,12 +737,19 @@ fn sweep(
         setup.root.display()
     );
     let interrupt = Arc::new(AtomicBool::new(false));
-    let guess = setup.base.params.means();
-    let rows: Vec<Result<SweepRow>> = if chain {
-        let start = guess[setup.indices[0]];
+    let flag = interrupt.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!(
+            "\ninterrupt: the running points finish their generation and checkpoint, no new point starts (Ctrl-C again to abort)"
+        );
+    });
+    let rows: Vec<Result<Option<SweepRow>>> = if chain {
         let values: Vec<f64> = points.iter().map(|p| p[0]).collect();
-        let chains = sts_opt::sweep::chains(&values, start);
-        let mut rows: Vec<(usize, Result<SweepRow>)> = chains
+        let chains = sts_opt::sweep::chains(&values, guess[setup.indices[0]]);
+        let mut rows: Vec<(usize, Result<Option<SweepRow>>)> = chains
             .par_iter()
             .flat_map_iter(|order| {
                 let mut from = guess.clone();
@@ -691,9 +762,11 @@ fn sweep(
                         } else {
                             setup.run_point(k, &points[k], &from, &interrupt)
                         };
-                        let row = outcome.map(|(row, best)| {
-                            from = best;
-                            row
+                        let row = outcome.map(|done| {
+                            done.map(|(row, best)| {
+                                from = best;
+                                row
+                            })
                         });
                         failed = row.is_err();
                         (k, row)
@@ -707,10 +780,19 @@ fn sweep(
         points
             .par_iter()
             .enumerate()
-            .map(|(k, point)| Ok(setup.run_point(k, point, &guess, &interrupt)?.0))
+            .map(|(k, point)| Ok(setup.run_point(k, point, &guess, &interrupt)?.map(|d| d.0)))
             .collect()
     };
     let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
+    let finished = rows.iter().filter(|r| r.is_some()).count();
+    if finished < rows.len() {
+        println!(
+            "interrupted: {finished} of {} points finished; continue with the same command and --resume (--name {name})",
+            rows.len()
+        );
+        return Ok(());
+    }
+    let rows: Vec<SweepRow> = rows.into_iter().flatten().collect();
     let mut csv = axes
         .iter()
         .map(|a| a.name.clone())
@@ -1144,8 +1226,19 @@ fn run(cli: Cli) -> Result<()> {
             results,
             init,
             chain,
+            resume,
         } => {
-            sweep(&scenario, &args, name, &results, init, chain)?;
+            sweep(
+                &scenario,
+                &args,
+                name,
+                &results,
+                SweepStart {
+                    init,
+                    chain,
+                    resume,
+                },
+            )?;
         }
         Command::Report {
             input,

@@ -323,6 +323,99 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("at most 0.01 s"));
 }
 
+/// A chained sweep of two points small enough for a test, named `name` under `root`, with
+/// `extra` arguments.
+fn sweep_command(root: &std::path::Path, name: &str, extra: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_sts-opt"));
+    c.args([
+        "sweep",
+        "scenarios/prosthesis.ron",
+        "prosthesis.knee.stiffness=0.1:0.2:0.1",
+        "objective.duration=0.1",
+        "optimizer.generations=6",
+        "optimizer.batch=1",
+        "optimizer.population=4",
+        "--chain",
+        "--name",
+        name,
+        "--results",
+        root.to_str().unwrap(),
+    ])
+    .args(extra)
+    .current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+#[test]
+fn sweep_ctrl_c_then_resume_equals_an_uninterrupted_sweep() {
+    let root = common::Scratch::new("cli-sweep-resume");
+    assert_succeeded(&sweep_command(&root, "straight", &[]).output().unwrap());
+    let point = |name: &str, k: usize| root.join(format!("sweeps/{name}/prosthesis/point-{k}"));
+
+    let mut child = sweep_command(&root, "stopped", &[])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Ctrl-C once point 0 has finished a generation.
+    let history = point("stopped", 0).join("history.csv");
+    while std::fs::read_to_string(&history).map_or(0, |t| t.lines().count()) < 2 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let mut printed = String::new();
+    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut printed).unwrap();
+    assert!(child.wait().unwrap().success(), "Ctrl-C exits cleanly");
+    assert!(
+        printed.contains("point 0 [0.1]: interrupted") && printed.contains("--resume"),
+        "{printed}"
+    );
+    assert!(!root.join("sweeps/stopped/sweep.csv").exists());
+    assert!(
+        !point("stopped", 1).join("checkpoint.json").exists(),
+        "no point starts after Ctrl-C"
+    );
+    let generations = |name: &str, k: usize| common::history_without_rates(&point(name, k)).len();
+    assert!(generations("stopped", 0) < generations("straight", 0));
+
+    let out = sweep_command(&root, "stopped", &["--resume"])
+        .output()
+        .unwrap();
+    assert_succeeded(&out);
+    let csv = |name: &str| {
+        std::fs::read_to_string(root.join(format!("sweeps/{name}/sweep.csv"))).unwrap()
+    };
+    assert_eq!(csv("stopped"), csv("straight"));
+    for k in 0..2 {
+        assert_eq!(
+            common::history_without_rates(&point("stopped", k)),
+            common::history_without_rates(&point("straight", k))
+        );
+    }
+    // Resumed again, the finished sweep is only read back: the same table, no new generation.
+    assert_succeeded(
+        &sweep_command(&root, "stopped", &["--resume"])
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(csv("stopped"), csv("straight"));
+    assert_eq!(generations("stopped", 1), generations("straight", 1));
+    // --resume needs the name of the sweep it continues.
+    let mut unnamed = Command::new(env!("CARGO_BIN_EXE_sts-opt"));
+    unnamed.args([
+        "sweep",
+        "scenarios/prosthesis.ron",
+        "prosthesis.knee.stiffness=0.1:0.2:0.1",
+        "--resume",
+    ]);
+    let out = unnamed.output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--name"));
+}
+
 #[test]
 fn sweep_runs_each_point_and_rejects_bad_ranges() {
     let root = common::Scratch::new("cli-sweep");
