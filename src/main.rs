@@ -736,16 +736,9 @@ fn sweep(
         },
         setup.root.display()
     );
-    let interrupt = Arc::new(AtomicBool::new(false));
-    let flag = interrupt.clone();
-    let _ = ctrlc::set_handler(move || {
-        if flag.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-        eprintln!(
-            "\ninterrupt: the running points finish their generation and checkpoint, no new point starts (Ctrl-C again to abort)"
-        );
-    });
+    let interrupt = interrupt_on_ctrl_c(
+        "the running points finish their generation and checkpoint, no new point starts",
+    );
     let rows: Vec<Result<Option<SweepRow>>> = if chain {
         let values: Vec<f64> = points.iter().map(|p| p[0]).collect();
         let chains = sts_opt::sweep::chains(&values, guess[setup.indices[0]]);
@@ -864,22 +857,27 @@ fn sweep(
     Ok(())
 }
 
-fn optimise(
-    s: sts_opt::scenario::Scenario,
-    mut cp: sts_opt::optim::run::Checkpoint,
-    dir: &Path,
-    json: bool,
-) -> Result<()> {
+/// The flag a first Ctrl-C raises (printing what happens next, `then`) so that the work in hand
+/// can checkpoint and stop; a second Ctrl-C exits at once with status 130.
+fn interrupt_on_ctrl_c(then: &'static str) -> Arc<AtomicBool> {
     let interrupt = Arc::new(AtomicBool::new(false));
     let flag = interrupt.clone();
     let _ = ctrlc::set_handler(move || {
         if flag.swap(true, Ordering::SeqCst) {
             std::process::exit(130);
         }
-        eprintln!(
-            "\ninterrupt: finishing the current generation, then checkpointing (Ctrl-C again to abort)"
-        );
+        eprintln!("\ninterrupt: {then} (Ctrl-C again to abort)");
     });
+    interrupt
+}
+
+fn optimise(
+    s: sts_opt::scenario::Scenario,
+    mut cp: sts_opt::optim::run::Checkpoint,
+    dir: &Path,
+    json: bool,
+) -> Result<()> {
+    let interrupt = interrupt_on_ctrl_c("finishing the current generation, then checkpointing");
     let reporter = if json {
         Reporter::Json
     } else if std::io::stderr().is_terminal() {
