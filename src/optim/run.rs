@@ -48,7 +48,9 @@ pub struct HistoryRow {
     pub generation: u64,
     /// Evaluations of the whole run so far.
     pub evaluations: u64,
-    /// Member's best score so far.
+    /// Member's best candidate score so far. The run's start, evaluated before generation 1,
+    /// is not a candidate: where no candidate beats it, `best.par` is the start and scores below
+    /// this column.
     pub best: f64,
     /// Best score of this generation.
     pub generation_best: f64,
