@@ -11,7 +11,8 @@ use sts_opt::evaluate::Evaluator;
 use sts_opt::model::load::load_model;
 use sts_opt::model::{JointFormulation, Model};
 use sts_opt::optim::run::{
-    Outcome, Reporter, create_run_dir, default_run_name, drive, initial_checkpoint, read_checkpoint,
+    Outcome, Reporter, create_run_dir, default_run_name, drive, initial_checkpoint,
+    read_checkpoint, read_checkpoint_of,
 };
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
 use sts_opt::params::{InitEdit, ParFile, parse_pattern_number, parse_pattern_path};
@@ -561,15 +562,12 @@ impl SweepSetup<'_> {
         let mut s = load_scenario(self.scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
         s.spec.optimizer.threads = self.threads;
         let (dir, mut cp) = if self.resume && dir.join("checkpoint.json").exists() {
-            let cp = read_checkpoint(&dir).map_err(|e| anyhow::anyhow!("{e}"))?;
-            if cp.scenario_hash != s.hash {
-                bail!(
-                    "{}: its checkpoint is of another scenario (hash {:016x}, this command's {:016x}); --resume needs the command line the sweep started with",
-                    dir.display(),
-                    cp.scenario_hash,
-                    s.hash
-                );
-            }
+            let cp = read_checkpoint_of(
+                &dir,
+                &s,
+                "--resume needs the command line the sweep started with",
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
             (dir, cp)
         } else {
             let dir = create_run_dir(&s, &self.root, &format!("point-{k}"))
@@ -692,17 +690,15 @@ fn sweep(
     let points = sts_opt::sweep::grid(&axes);
     let name = name.unwrap_or_else(default_run_name);
     let guess = base.params.means();
-    // The cores are shared among the points that run side by side: the two chains, or every
-    // point unchained (results do not depend on the thread count).
-    let side_by_side = if chain {
+    let chains = chain.then(|| {
         let values: Vec<f64> = points.iter().map(|p| p[0]).collect();
         sts_opt::sweep::chains(&values, guess[indices[0]])
-            .iter()
-            .filter(|c| !c.is_empty())
-            .count()
-    } else {
-        points.len()
-    };
+    });
+    // The cores are shared among the points that run side by side: the two chains, or every
+    // point unchained (results do not depend on the thread count).
+    let side_by_side = chains.as_ref().map_or(points.len(), |c| {
+        c.iter().filter(|order| !order.is_empty()).count()
+    });
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let setup = SweepSetup {
         scenario,
@@ -739,9 +735,7 @@ fn sweep(
     let interrupt = interrupt_on_ctrl_c(
         "the running points finish their generation and checkpoint, no new point starts",
     );
-    let rows: Vec<Result<Option<SweepRow>>> = if chain {
-        let values: Vec<f64> = points.iter().map(|p| p[0]).collect();
-        let chains = sts_opt::sweep::chains(&values, guess[setup.indices[0]]);
+    let rows: Vec<Result<Option<SweepRow>>> = if let Some(chains) = &chains {
         let mut rows: Vec<(usize, Result<Option<SweepRow>>)> = chains
             .par_iter()
             .flat_map_iter(|order| {
@@ -1032,15 +1026,12 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let mut s = load_scenario(&run_dir.join("scenario.ron"), &[])
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let mut cp = read_checkpoint(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
-            if cp.scenario_hash != s.hash {
-                bail!(
-                    "{}: scenario.ron no longer matches the checkpoint (hash {:016x} vs {:016x}); resume needs the scenario the run started with",
-                    run_dir.display(),
-                    s.hash,
-                    cp.scenario_hash
-                );
-            }
+            let mut cp = read_checkpoint_of(
+                &run_dir,
+                &s,
+                "scenario.ron was changed; resume needs the scenario the run started with",
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
             if let Some(t) = threads {
                 s.spec.optimizer.threads = t;
             }

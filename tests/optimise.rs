@@ -10,6 +10,7 @@ use sts_opt::objective::{ComOverFeetSpec, LoadShareSpec, Measures, ObjectiveSpec
 use sts_opt::optim::cmaes::Covariance;
 use sts_opt::optim::run::{
     Outcome, Reporter, RunError, create_run_dir, drive, initial_checkpoint, read_checkpoint,
+    read_checkpoint_of,
 };
 use sts_opt::params::{ParFile, ParamError, ParamInit, ParameterSpace};
 use sts_opt::reflex::{ControllerLayout, MuscleReflexLayout, VestibularLayout, VestibularSource};
@@ -1498,6 +1499,23 @@ fn run_to_end(s: Scenario, root: &Path, name: &str, interrupt_first: bool) -> Pa
         assert_eq!(
             cp.scenario_hash, s.hash,
             "the recorded scenario reloads to the same hash"
+        );
+        assert_eq!(
+            read_checkpoint_of(&dir, &s, "").unwrap().history,
+            cp.history
+        );
+        let changed = load_scenario(
+            &dir.join("scenario.ron"),
+            &["objective.duration=0.3".into()],
+        )
+        .unwrap();
+        let refused = read_checkpoint_of(&dir, &changed, "start it anew")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            refused.contains("the checkpoint is of another scenario")
+                && refused.ends_with("; start it anew"),
+            "{refused}"
         );
         let ev = Evaluator::new(s);
         let flag = Arc::new(AtomicBool::new(false));

@@ -209,6 +209,22 @@ pub fn read_checkpoint(dir: &Path) -> Result<Checkpoint, RunError> {
     })
 }
 
+/// Reads the checkpoint of a run to continue under scenario `s`, refusing one of another
+/// scenario (its hash differs: continuing it would mix two searches); `hint` ends the refusal,
+/// saying what to continue with instead.
+pub fn read_checkpoint_of(dir: &Path, s: &Scenario, hint: &str) -> Result<Checkpoint, RunError> {
+    let cp = read_checkpoint(dir)?;
+    if cp.scenario_hash != s.hash {
+        return Err(RunError::Mismatch(format!(
+            "{}: the checkpoint is of another scenario (hash {:016x}, this one's {:016x}); {hint}",
+            dir.display(),
+            cp.scenario_hash,
+            s.hash
+        )));
+    }
+    Ok(cp)
+}
+
 /// `history.csv` text.
 pub fn history_csv(rows: &[HistoryRow]) -> String {
     let mut s = String::from(
