@@ -1,6 +1,7 @@
 //! One evaluation: bind a parameter vector to the scenario's controller and prosthesis, simulate
 //! the rise from the settled seated state, and score it (on the scenario's model, and on each of
-//! its `also_scored_on` models and under its `also_scored_with` perturbations, whose scores it
+//! its `also_scored_on` models and under its `also_scored_with` and `also_scored_randomly`
+//! perturbations, whose scores it
 //! combines: their mean or the worst).
 //! Deterministic: the same vector always gives the bitwise same score.
 
@@ -102,14 +103,10 @@ impl Evaluator {
                 factors: Vec::new(),
                 name: path.clone(),
             });
-        let perturbations = scenario.perturbations.iter().map(|factors| Case {
+        let perturbations = scenario.perturbations.iter().map(|p| Case {
             model: None,
-            factors: factors.clone(),
-            name: factors
-                .iter()
-                .map(|&(i, f)| format!("{} × {f}", scenario.params.params[i].name))
-                .collect::<Vec<_>>()
-                .join(", "),
+            factors: p.factors.clone(),
+            name: p.name.clone(),
         });
         let cases = models.chain(perturbations).collect();
         Self {

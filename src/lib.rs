@@ -20,6 +20,7 @@ pub mod output;
 pub mod params;
 pub mod reflex;
 pub mod report;
+pub mod robustness;
 pub mod scenario;
 pub mod sim;
 pub mod svg;

@@ -201,6 +201,42 @@ enum Command {
         /// conditions (`objective.duration=7`; `model=models/x.ron`, relative to the scenario).
         overrides: Vec<String>,
     },
+    /// Check how a result holds when its parameters are perturbed: re-simulate it with every
+    /// free parameter (or those matching --only) multiplied by 1 + spread·ε, ε ~ N(0, 1), for
+    /// each spread and sample, and count the samples that still meet the baseline criteria.
+    /// Writes robustness.csv (one row per simulation), robustness.json (per-spread summary)
+    /// and robustness.svg (share meeting the criteria and score quartiles against the spread)
+    /// to --out. The same seed gives the same table whatever the thread count.
+    Robustness {
+        /// A .par file or a run folder.
+        input: PathBuf,
+        /// Scenario (default: scenario.ron beside the .par file or in the run folder).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Relative standard deviations of the perturbation, comma-separated (0.001 = 0.1 %;
+        /// each above 0 and at most 0.1).
+        #[arg(long, value_delimiter = ',', default_value = "0.0003,0.001,0.003,0.01")]
+        spread: Vec<f64>,
+        /// Samples per spread.
+        #[arg(long, default_value_t = 16)]
+        samples: usize,
+        /// Seed of the deviations (sample k of every spread perturbs in the same directions).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Perturb only the parameters matching this pattern (`*` = any characters; locked
+        /// ones included), e.g. 'prosthesis.*'; repeatable. Default: every free parameter.
+        #[arg(long)]
+        only: Vec<String>,
+        /// Print the summary as one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Overrides of scenario settings, as for `eval` ('also_scored_on=[]' scores the
+        /// model's own time step only).
+        overrides: Vec<String>,
+    },
     /// Write report.md, analysis.json and SVG plots (joint angles on normalised time, contact
     /// forces, activations, muscle forces, knee moment–angle with its fit, optimisation history)
     /// for a run folder's best.par or a .par file; every number is computed from the trajectory.
@@ -461,6 +497,119 @@ fn scenario_and_values(
         );
     }
     Ok((s, x, par_path))
+}
+
+/// `sts-opt robustness`: the reference and the perturbed samples simulated on the scenario's
+/// threads, the table, summary and plot written to `out`, the summary printed.
+fn robustness(
+    input: &Path,
+    scenario: Option<PathBuf>,
+    out: &Path,
+    mut p: sts_opt::robustness::Perturbation,
+    only: &[String],
+    json: bool,
+    overrides: &[String],
+) -> Result<()> {
+    if p.samples == 0 {
+        bail!("--samples must be at least 1");
+    }
+    if let Some(bad) = p.spread_error() {
+        bail!("{bad}");
+    }
+    let (s, x, _) = scenario_and_values(input, scenario, overrides)?;
+    p.selected = sts_opt::robustness::select(&s.params, only).map_err(|e| anyhow::anyhow!(e))?;
+    let interval = (0.01 / s.model.time_step).round().max(1.0) as u64;
+    let duration = s.spec.objective.duration;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(s.spec.optimizer.threads)
+        .build()?;
+    let ev = Evaluator::new(s);
+    let total = 1 + p.spreads.len() * p.samples;
+    let bar = (!json && std::io::stderr().is_terminal()).then(|| {
+        let b = indicatif::ProgressBar::new(total as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} simulations  [{elapsed} < {eta}]",
+            )
+            .expect("valid template"),
+        );
+        b
+    });
+    let done = || {
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    };
+    let outcomes = pool
+        .install(|| sts_opt::robustness::run(&ev, &x, &p, interval, &done))
+        .map_err(|e| anyhow::anyhow!(e))?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let summaries = sts_opt::robustness::summarise(&outcomes, &p.spreads, duration);
+    let reference = &outcomes[0];
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    write_atomic(
+        &out.join("robustness.csv"),
+        sts_opt::robustness::csv(&outcomes).as_bytes(),
+    )?;
+    let names: Vec<&str> = p
+        .selected
+        .iter()
+        .map(|&i| ev.scenario().params.params[i].name.as_str())
+        .collect();
+    let summary = serde_json::json!({
+        "perturbed": names.len(),
+        "seed": p.seed,
+        "reference": reference,
+        "spreads": summaries,
+    });
+    write_atomic(
+        &out.join("robustness.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    write_atomic(
+        &out.join("robustness.svg"),
+        sts_opt::robustness::svg(&summaries, reference.score).as_bytes(),
+    )?;
+    if json {
+        println!("{}", serde_json::to_string(&summary)?);
+        return Ok(());
+    }
+    println!(
+        "unperturbed: score {:?}, criteria {}; {} parameters perturbed, seed {}",
+        reference.score,
+        if reference.meets_criteria {
+            "met"
+        } else {
+            "not met"
+        },
+        names.len(),
+        p.seed
+    );
+    println!(
+        "spread     samples  meet criteria  standing at end  score min / q1 / median / q3 / max"
+    );
+    for m in &summaries {
+        let q = m.score_quantiles;
+        println!(
+            "{:<10} {:>7}  {:>13}  {:>15}  {:.2} / {:.2} / {:.2} / {:.2} / {:.2}",
+            format!("{}%", m.spread * 100.0),
+            m.samples,
+            m.meeting_criteria,
+            m.standing_at_end,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            q[4]
+        );
+    }
+    println!(
+        "wrote {}, robustness.json and robustness.svg",
+        out.join("robustness.csv").display()
+    );
+    Ok(())
 }
 
 /// Writes `motion.mot` (coordinates), `external_loads.mot` and `external_loads.xml` (contact
@@ -1359,6 +1508,30 @@ fn run(cli: Cli) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!(e))?;
             print!("{}", sts_opt::analysis::criteria_text(&criteria));
         }
+        Command::Robustness {
+            input,
+            scenario,
+            out,
+            spread,
+            samples,
+            seed,
+            only,
+            json,
+            overrides,
+        } => robustness(
+            &input,
+            scenario,
+            &out,
+            sts_opt::robustness::Perturbation {
+                spreads: spread,
+                samples,
+                seed,
+                selected: Vec::new(),
+            },
+            &only,
+            json,
+            &overrides,
+        )?,
         Command::Inspect { model, pose, json } => {
             let m = load(&model)?;
             let q = parse_pose(&m, &pose)?;

@@ -388,6 +388,19 @@ pub struct InitEdit {
     pub value: Vec<(String, f64)>,
 }
 
+/// `count` standard normal numbers from a generator seeded by `seed` and `sample` alone: the
+/// relative deviations of random perturbation number `sample` (`sts-opt robustness`, a
+/// scenario's `also_scored_randomly`), the same whatever else is drawn or in which order.
+pub fn normal_deviations(seed: u64, sample: u64, count: usize) -> Vec<f64> {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(
+        seed ^ sample.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+    );
+    (0..count)
+        .map(|_| rng.sample::<f64, _>(rand_distr::StandardNormal))
+        .collect()
+}
+
 /// Whether `name` matches `pattern`, where `*` stands for any run of characters (none included).
 pub fn matches_pattern(pattern: &str, name: &str) -> bool {
     let mut parts = pattern.split('*');

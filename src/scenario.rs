@@ -227,6 +227,12 @@ pub struct ScenarioSpec {
     /// positive, so a bound of 0 (a stiffness) is never crossed.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub also_scored_with: Vec<BTreeMap<String, f64>>,
+    /// Random perturbations every candidate is also scored under, on `model`, for a result that
+    /// does not hang on its exact values: perturbation k multiplies every free parameter by
+    /// `1 + spread · ε` (ε ~ N(0, 1), drawn from `seed` and k alone, the same for every
+    /// candidate), and its total joins the `also_scored_with` totals, after them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub also_scored_randomly: Option<RandomPerturbations>,
     /// How the totals on `model`, the `also_scored_on` models and the `also_scored_with`
     /// perturbations combine into the score.
     #[serde(default, skip_serializing_if = "Combine::is_mean")]
@@ -314,6 +320,32 @@ type Problem = (String, String);
 type AddParam<'a> =
     dyn FnMut(&mut ParameterSpace, String, ParamInit) -> Result<usize, Problem> + 'a;
 
+/// Random relative perturbations of the free parameters (`also_scored_randomly`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomPerturbations {
+    /// Relative standard deviation (0.0003 = 0.03 %), above 0 and at most 0.1.
+    pub spread: f64,
+    /// Number of perturbations, at least 1.
+    pub samples: u64,
+    /// Seed of the deviations.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// A perturbation a candidate is also scored under: parameters' values multiplied by factors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Perturbed {
+    /// What it is, for messages (`prosthesis.knee.stiffness × 1.03`).
+    pub name: String,
+    /// (parameter index, factor) pairs.
+    pub factors: Vec<(usize, f64)>,
+}
+
 /// How a candidate's totals on several models make its score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Combine {
@@ -346,8 +378,8 @@ pub struct Scenario {
     pub model: Arc<Model>,
     /// The `also_scored_on` models, in order.
     pub also_models: Vec<Arc<Model>>,
-    /// The `also_scored_with` perturbations, in order: (parameter index, factor) pairs.
-    pub perturbations: Vec<Vec<(usize, f64)>>,
+    /// The `also_scored_with` perturbations, then the `also_scored_randomly` ones, in order.
+    pub perturbations: Vec<Perturbed>,
     /// Free parameters.
     pub params: ParameterSpace,
     /// Controller layout.
@@ -746,6 +778,11 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
             .map_err(|e| fail(written_path(&text, init), e.to_string()))?;
         init_report = params.apply_init(&par, spec.optimizer.init_use_values);
     }
+    let mut perturbations = perturbations;
+    if let Some(r) = &spec.also_scored_randomly {
+        perturbations
+            .extend(random_perturbations(r, &params).map_err(|(needle, msg)| fail(&needle, msg))?);
+    }
     let resolved = resolved_ron(&spec);
     Ok(Scenario {
         hash: fnv1a(resolved.as_bytes()),
@@ -763,16 +800,57 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
     })
 }
 
+/// The `also_scored_randomly` perturbations of the free parameters (std > 0, after the init
+/// file); a spread outside (0, 0.1] or no samples is refused (located at the setting).
+fn random_perturbations(
+    r: &RandomPerturbations,
+    params: &ParameterSpace,
+) -> Result<Vec<Perturbed>, Problem> {
+    let problem = |msg: String| ("also_scored_randomly".to_string(), msg);
+    if !(r.spread.is_finite() && r.spread > 0.0 && r.spread <= 0.1) {
+        return Err(problem(format!(
+            "also_scored_randomly: spread {} must be above 0 and at most 0.1",
+            r.spread
+        )));
+    }
+    if r.samples == 0 {
+        return Err(problem(
+            "also_scored_randomly: samples must be at least 1".into(),
+        ));
+    }
+    let free: Vec<usize> = (0..params.len())
+        .filter(|&i| params.params[i].std > 0.0)
+        .collect();
+    Ok((1..=r.samples)
+        .map(|k| {
+            let eps = crate::params::normal_deviations(r.seed, k, free.len());
+            Perturbed {
+                name: format!(
+                    "random perturbation {k} of {} free parameters (spread {}, seed {})",
+                    free.len(),
+                    r.spread,
+                    r.seed
+                ),
+                factors: free
+                    .iter()
+                    .zip(eps)
+                    .map(|(&i, e)| (i, 1.0 + r.spread * e))
+                    .collect(),
+            }
+        })
+        .collect())
+}
+
 /// The `also_scored_with` perturbations as (parameter index, factor) pairs; a name that is no
 /// parameter, or a factor that is not finite and positive, is refused (located at the name).
 fn resolve_perturbations(
     perturbations: &[BTreeMap<String, f64>],
     params: &ParameterSpace,
-) -> Result<Vec<Vec<(usize, f64)>>, Problem> {
+) -> Result<Vec<Perturbed>, Problem> {
     perturbations
         .iter()
         .map(|factors| {
-            factors
+            let factors = factors
                 .iter()
                 .map(|(name, &factor)| {
                     let i = params.index(name).ok_or_else(|| {
@@ -794,7 +872,13 @@ fn resolve_perturbations(
                     }
                     Ok((i, factor))
                 })
-                .collect()
+                .collect::<Result<Vec<_>, Problem>>()?;
+            let name = factors
+                .iter()
+                .map(|&(i, f)| format!("{} × {f}", params.params[i].name))
+                .collect::<Vec<_>>()
+                .join(", ");
+            Ok(Perturbed { name, factors })
         })
         .collect()
 }

@@ -499,3 +499,111 @@ fn a_report_scored_on_several_models_says_whose_terms_it_lists() {
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(!md.contains("also_scored_on"), "{md}");
 }
+
+#[test]
+fn robustness_summaries_count_and_rank_the_samples_of_each_spread() {
+    use sts_opt::robustness::{Outcome, quantile, summarise};
+    assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0, 5.0], 0.5), 3.0);
+    assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0], 0.25), 1.75);
+    assert_eq!(quantile(&[7.0], 0.75), 7.0);
+    let outcome =
+        |spread: f64, sample: u64, score: f64, meets: bool, until: f64, time: f64| Outcome {
+            spread,
+            sample,
+            score,
+            reason: None,
+            simulated_time: time,
+            meets_criteria: meets,
+            standing_until: Some(until),
+            foot_slide_mm: [0.0; 2],
+        };
+    let outcomes = [
+        outcome(0.0, 0, 1.0, true, 5.5, 5.5),
+        outcome(0.001, 1, 4.0, true, 5.5, 5.5),
+        outcome(0.001, 2, 2.0, false, 5.5, 5.5),
+        outcome(0.001, 3, 9.0, false, 4.0, 4.2),
+        outcome(0.01, 1, 30.0, false, 3.0, 3.3),
+    ];
+    let s = summarise(&outcomes, &[0.001, 0.01], 5.5);
+    assert_eq!(s.len(), 2);
+    assert_eq!(
+        (s[0].samples, s[0].meeting_criteria, s[0].standing_at_end),
+        (3, 1, 2),
+        "the reference is not a sample; a rise given up is not standing at the end"
+    );
+    assert_eq!(s[0].score_quantiles, [2.0, 3.0, 4.0, 6.5, 9.0]);
+    assert_eq!((s[1].samples, s[1].meeting_criteria), (1, 0));
+    assert_eq!(s[1].score_quantiles, [30.0; 5]);
+    let csv = sts_opt::robustness::csv(&outcomes);
+    assert_eq!(csv.lines().count(), 6);
+    assert!(
+        csv.lines()
+            .nth(4)
+            .unwrap()
+            .starts_with("0.001,3,9.0,false,4.0,4.2,"),
+        "{csv}"
+    );
+}
+
+#[test]
+fn robustness_perturbs_the_selected_parameters_by_seeded_normal_deviations() {
+    use sts_opt::params::{ParamInit, ParameterSpace, normal_deviations};
+    use sts_opt::robustness::{Perturbation, perturb, select};
+    let a = normal_deviations(3, 1, 20_000);
+    assert_eq!(a, normal_deviations(3, 1, 20_000), "seeded");
+    assert_ne!(a[..5], normal_deviations(3, 2, 5)[..], "another sample");
+    assert_ne!(a[..5], normal_deviations(4, 1, 5)[..], "another seed");
+    assert_eq!(
+        a[..5],
+        normal_deviations(3, 1, 5)[..],
+        "a prefix of a longer draw"
+    );
+    let mean = a.iter().sum::<f64>() / a.len() as f64;
+    let var = a.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / a.len() as f64;
+    assert!(
+        mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+        "{mean} {var}"
+    );
+
+    let y = perturb(&[1.0, 2.0, 4.0], &[0, 2], &[0.5, -2.0], 0.01);
+    assert_eq!(
+        y,
+        vec![1.0 * (1.0 + 0.01 * 0.5), 2.0, 4.0 * (1.0 - 0.01 * 2.0)]
+    );
+
+    let mut space = ParameterSpace::default();
+    for (name, std) in [
+        ("phase1.a.KL", 0.1),
+        ("phase1.b.KL", 0.0),
+        ("prosthesis.k", 0.0),
+    ] {
+        space
+            .add(name.into(), ParamInit(1.0, std, 0.0, 2.0))
+            .unwrap();
+    }
+    assert_eq!(select(&space, &[]).unwrap(), vec![0], "the free ones");
+    assert_eq!(
+        select(&space, &["prosthesis.*".into(), "*.b.*".into()]).unwrap(),
+        vec![1, 2],
+        "locked ones too, by pattern"
+    );
+    let e = select(&space, &["phase2.*".into()]).unwrap_err();
+    assert!(e.contains("`phase2.*` matches no parameter"), "{e}");
+    let locked = {
+        let mut s = space.clone();
+        s.params[0].std = 0.0;
+        s
+    };
+    assert!(select(&locked, &[]).unwrap_err().contains("none free"));
+
+    let p = |spreads: Vec<f64>| Perturbation {
+        spreads,
+        samples: 1,
+        seed: 1,
+        selected: vec![0],
+    };
+    assert_eq!(p(vec![0.001, 0.1]).spread_error(), None);
+    for bad in [vec![], vec![0.001, 0.0], vec![0.2], vec![f64::NAN]] {
+        assert!(p(bad.clone()).spread_error().is_some(), "{bad:?}");
+    }
+}

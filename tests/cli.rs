@@ -781,3 +781,61 @@ fn export_osim_writes_the_committed_prosthesis_into_the_model() {
         "{rest}"
     );
 }
+
+#[test]
+fn robustness_writes_its_table_summary_and_plot_and_refuses_bad_settings() {
+    let dir = common::Scratch::new("cli-robust");
+    let out = dir.join("rob");
+    let out = out.to_str().unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec!["robustness", "results/baseline/best.par", "--out", out];
+        args.extend(extra);
+        args.push("objective.duration=0.3");
+        sts_opt(&args)
+    };
+    let printed = run(&["--samples", "2", "--spread", "0.001,0.01", "--json"]);
+    assert_succeeded(&printed);
+    let summary: serde_json::Value = serde_json::from_slice(&printed.stdout).unwrap();
+    let spreads = summary["spreads"].as_array().unwrap();
+    assert_eq!(spreads.len(), 2);
+    assert_eq!(spreads[1]["spread"], 0.01);
+    assert_eq!(spreads[1]["samples"], 2);
+    assert_eq!(summary["perturbed"], 301, "the baseline's free parameters");
+    // The reference is `eval`'s score of the same file under the same overrides.
+    let eval_out = dir.join("eval");
+    assert_succeeded(&sts_opt(&[
+        "eval",
+        "results/baseline/best.par",
+        "--out",
+        eval_out.to_str().unwrap(),
+        "objective.duration=0.3",
+    ]));
+    let score: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eval_out.join("score.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["reference"]["score"], score["total"]);
+    let csv = std::fs::read_to_string(dir.join("rob/robustness.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 1 + 2 * 2, "{csv}");
+    assert!(
+        std::fs::read_to_string(dir.join("rob/robustness.svg"))
+            .unwrap()
+            .starts_with("<svg")
+    );
+
+    for (args, says) in [
+        (
+            vec!["--spread", "0"],
+            "a spread must be above 0 and at most 0.1",
+        ),
+        (vec!["--samples", "0"], "--samples must be at least 1"),
+        (
+            vec!["--only", "phase9.*"],
+            "`phase9.*` matches no parameter",
+        ),
+    ] {
+        let refused = run(&args);
+        assert!(!refused.status.success());
+        let stderr = String::from_utf8_lossy(&refused.stderr);
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+    }
+}

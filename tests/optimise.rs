@@ -2073,6 +2073,74 @@ fn also_scored_on_models_combine_into_the_score() {
 }
 
 #[test]
+fn random_perturbations_are_the_robustness_samples_and_scored_as_written() {
+    let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
+    let scenario = |extra: &[&str]| quick(step, &[&["objective.duration=0.255"], extra].concat());
+    let own = scenario(&[]);
+    let x = own.params.means();
+    let free: Vec<usize> = (0..own.params.len())
+        .filter(|&i| own.params.params[i].std > 0.0)
+        .collect();
+    assert!(free.len() < own.params.len(), "the step locks some");
+    let randomly = scenario(&["also_scored_randomly=(spread: 0.01, samples: 2, seed: 5)"]);
+    assert_eq!(randomly.perturbations.len(), 2);
+    for (k, p) in randomly.perturbations.iter().enumerate() {
+        let eps = sts_opt::params::normal_deviations(5, k as u64 + 1, free.len());
+        let expected: Vec<(usize, f64)> = free
+            .iter()
+            .zip(&eps)
+            .map(|(&i, e)| (i, 1.0 + 0.01 * e))
+            .collect();
+        assert_eq!(p.factors, expected, "perturbation {}", k + 1);
+    }
+    let score = Evaluator::new(randomly).evaluate(&x);
+
+    // Each total is `robustness`'s sample of the same seed, number and spread, bit for bit,
+    // whatever the thread count; the score is their mean with the unperturbed total.
+    let unperturbed = Evaluator::new(own);
+    let p = sts_opt::robustness::Perturbation {
+        spreads: vec![0.01],
+        samples: 2,
+        seed: 5,
+        selected: free,
+    };
+    let in_pool = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| sts_opt::robustness::run(&unperturbed, &x, &p, 40, &|| {}))
+            .unwrap()
+    };
+    let outcomes = in_pool(2);
+    assert_eq!(outcomes, in_pool(1));
+    let totals: Vec<f64> = outcomes.iter().map(|o| o.score).collect();
+    assert_eq!(totals[0], unperturbed.evaluate(&x).total);
+    assert_eq!(score.also_scored, totals[1..]);
+    assert_ne!(totals[1], totals[2], "two perturbations, two motions");
+    assert_eq!(score.total, (totals[0] + totals[1] + totals[2]) / 3.0);
+    assert_eq!((outcomes[0].spread, outcomes[0].sample), (0.0, 0));
+    assert_eq!((outcomes[2].spread, outcomes[2].sample), (0.01, 2));
+
+    // A spread outside (0, 0.1] and no samples are refused where the scenario writes them.
+    for (set, says) in [
+        (
+            "(spread: 0.2, samples: 2)",
+            "spread 0.2 must be above 0 and at most 0.1",
+        ),
+        ("(spread: 0.0, samples: 2)", "spread 0 must be above 0"),
+        ("(spread: 0.01, samples: 0)", "samples must be at least 1"),
+    ] {
+        let patch = format!(
+            "ScenarioPatch(\n    base: \"BASE\",\n    set: {{ \"also_scored_randomly\": {set} }},\n)"
+        );
+        let e = load_patch("random-perturbation", &patch).unwrap_err();
+        assert_eq!((e.line, e.column), (3, 13), "{e}");
+        assert!(e.message.contains(says), "{e}");
+    }
+}
+
+#[test]
 fn perturbations_are_scored_and_combine_into_the_score() {
     let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
     let scenario = |extra: &[&str]| quick(step, &[&["objective.duration=0.255"], extra].concat());

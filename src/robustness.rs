@@ -1,0 +1,277 @@
+//! Robustness of a result: its score and the baseline's criteria when its parameters are
+//! perturbed by small random relative amounts. A simulated rise that balances for seconds on
+//! delayed reflexes can hang on every parameter (the committed prosthesis result stands at its
+//! own values and slides or falls with some of them changed by 0.1 %), and a prosthetics engineer
+//! needs to know whether a setting holds within the tolerance a knee or ankle can be set to.
+//!
+//! Sample `k` multiplies each selected parameter `i` by `1 + spread · ε_ik`, ε ~ N(0, 1). The
+//! deviations ε of a sample depend on the seed and `k` only, so
+//! every spread perturbs in the same directions (the spreads differ in size alone) and the result
+//! is the same whatever the number of threads.
+
+use crate::analysis::{CRITERIA_HORIZON, STANDING_PELVIS_HEIGHT, criteria, stand_measures};
+use crate::evaluate::Evaluator;
+use crate::objective::Score;
+use crate::output::Table;
+use crate::params::{ParameterSpace, normal_deviations};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+
+/// What to perturb and how much.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Perturbation {
+    /// Relative standard deviations of the perturbation (0.001 = 0.1 %), each in (0, 0.1].
+    pub spreads: Vec<f64>,
+    /// Samples per spread.
+    pub samples: usize,
+    /// Seed of the deviations.
+    pub seed: u64,
+    /// Indices of the perturbed parameters, in the scenario's order.
+    pub selected: Vec<usize>,
+}
+
+impl Perturbation {
+    /// A message for the first spread outside (0, 0.1] (a larger one could turn a factor
+    /// negative), or for none at all.
+    pub fn spread_error(&self) -> Option<String> {
+        if self.spreads.is_empty() {
+            return Some("--spread needs at least one value".into());
+        }
+        self.spreads
+            .iter()
+            .find(|s| !(s.is_finite() && **s > 0.0 && **s <= 0.1))
+            .map(|s| format!("--spread {s}: a spread must be above 0 and at most 0.1"))
+    }
+}
+
+/// `x` with each selected parameter `selected[j]` multiplied by `1 + spread · eps[j]`, the others
+/// unchanged: the same arithmetic as a scenario's `also_scored_randomly` perturbation, so that
+/// sample k here is bit for bit that scenario's perturbation k. Bounds are not applied (a
+/// parameter at a bound may leave it by the spread), as the optimiser's perturbations do not.
+pub fn perturb(x: &[f64], selected: &[usize], eps: &[f64], spread: f64) -> Vec<f64> {
+    let mut y = x.to_vec();
+    for (&i, e) in selected.iter().zip(eps) {
+        y[i] *= 1.0 + spread * e;
+    }
+    y
+}
+
+/// The parameters a robustness check perturbs: those matching any of `patterns` (`*` = any
+/// characters), or every free one (std > 0) when there are none; an error names a pattern that
+/// matches no parameter, or says that nothing is left to perturb.
+pub fn select(space: &ParameterSpace, patterns: &[String]) -> Result<Vec<usize>, String> {
+    for p in patterns {
+        if !space
+            .params
+            .iter()
+            .any(|d| crate::params::matches_pattern(p, &d.name))
+        {
+            return Err(format!("--only `{p}` matches no parameter of the scenario"));
+        }
+    }
+    let selected: Vec<usize> = space
+        .params
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| {
+            if patterns.is_empty() {
+                d.std > 0.0
+            } else {
+                patterns
+                    .iter()
+                    .any(|p| crate::params::matches_pattern(p, &d.name))
+            }
+        })
+        .map(|(i, _)| i)
+        .collect();
+    if selected.is_empty() {
+        return Err("no parameter to perturb: the scenario has none free (give --only)".into());
+    }
+    Ok(selected)
+}
+
+/// How one simulation came out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    /// Relative spread of its perturbation (0 for the unperturbed reference).
+    pub spread: f64,
+    /// Sample number within its spread (0 for the reference).
+    pub sample: u64,
+    /// Score (the scenario's total).
+    pub score: f64,
+    /// Why the simulation ended early, if it did.
+    pub reason: Option<String>,
+    /// Simulated time reached (s).
+    pub simulated_time: f64,
+    /// Whether the baseline's four criteria are met over 0–5 s.
+    pub meets_criteria: bool,
+    /// Last time the pelvis is at or above 0.88 m (s); `None` if it never is.
+    pub standing_until: Option<f64>,
+    /// Largest horizontal displacement of each calcaneus within 0–5 s (mm), right then left.
+    pub foot_slide_mm: [f64; 2],
+}
+
+/// The outcome of a simulation from its score and recorded trajectory.
+pub fn outcome(spread: f64, sample: u64, score: &Score, table: &Table) -> Result<Outcome, String> {
+    let c = criteria(table, CRITERIA_HORIZON)?;
+    let stand = stand_measures(table, STANDING_PELVIS_HEIGHT)?;
+    Ok(Outcome {
+        spread,
+        sample,
+        score: score.total,
+        reason: score.reason.clone(),
+        simulated_time: score.simulated_time,
+        meets_criteria: c.all_met(),
+        standing_until: stand.standing.map(|(_, to)| to),
+        foot_slide_mm: c.foot_slide.map(|d| d * 1e3),
+    })
+}
+
+/// The unperturbed reference (first) and every sample of every spread (spread by spread), each
+/// simulated with a trajectory frame every `interval` steps; samples run in parallel on rayon's
+/// threads, `done` is called after each.
+pub fn run(
+    evaluator: &Evaluator,
+    x: &[f64],
+    p: &Perturbation,
+    interval: u64,
+    done: &(dyn Fn() + Sync),
+) -> Result<Vec<Outcome>, String> {
+    let jobs: Vec<(f64, u64)> = std::iter::once((0.0, 0))
+        .chain(
+            p.spreads
+                .iter()
+                .flat_map(|&s| (1..=p.samples as u64).map(move |k| (s, k))),
+        )
+        .collect();
+    jobs.par_iter()
+        .map(|&(spread, sample)| {
+            let y = if sample == 0 {
+                x.to_vec()
+            } else {
+                let eps = normal_deviations(p.seed, sample, p.selected.len());
+                perturb(x, &p.selected, &eps, spread)
+            };
+            let (score, table) = evaluator.evaluate_recorded(&y, interval);
+            done();
+            outcome(spread, sample, &score, &table)
+        })
+        .collect()
+}
+
+/// Quantile `q` (0–1) of sorted values, interpolated linearly between ranks.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// Summary of one spread's samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpreadSummary {
+    /// Relative spread.
+    pub spread: f64,
+    /// Number of samples.
+    pub samples: usize,
+    /// How many meet the baseline's criteria.
+    pub meeting_criteria: usize,
+    /// How many are still standing (pelvis ≥ 0.88 m) in their last frame at the full horizon.
+    pub standing_at_end: usize,
+    /// Lowest, lower quartile, median, upper quartile and highest score.
+    pub score_quantiles: [f64; 5],
+}
+
+/// One summary per spread, in the order of `spreads`, of the outcomes with that spread.
+pub fn summarise(outcomes: &[Outcome], spreads: &[f64], duration: f64) -> Vec<SpreadSummary> {
+    spreads
+        .iter()
+        .map(|&spread| {
+            let of: Vec<&Outcome> = outcomes
+                .iter()
+                .filter(|o| o.sample > 0 && o.spread == spread)
+                .collect();
+            let mut scores: Vec<f64> = of.iter().map(|o| o.score).collect();
+            scores.sort_by(f64::total_cmp);
+            SpreadSummary {
+                spread,
+                samples: of.len(),
+                meeting_criteria: of.iter().filter(|o| o.meets_criteria).count(),
+                standing_at_end: of
+                    .iter()
+                    .filter(|o| {
+                        o.simulated_time >= duration - 1e-9
+                            && o.standing_until
+                                .is_some_and(|t| t >= o.simulated_time - 1e-9)
+                    })
+                    .count(),
+                score_quantiles: [0.0, 0.25, 0.5, 0.75, 1.0].map(|q| quantile(&scores, q)),
+            }
+        })
+        .collect()
+}
+
+/// The outcomes as CSV, one row per simulation (the reference first).
+pub fn csv(outcomes: &[Outcome]) -> String {
+    let mut s = String::from(
+        "spread,sample,score,meets_criteria,standing_until_s,simulated_time_s,\
+         slide_r_mm,slide_l_mm,reason\n",
+    );
+    for o in outcomes {
+        let _ = writeln!(
+            s,
+            "{:?},{},{:?},{},{},{:?},{:.3},{:.3},\"{}\"",
+            o.spread,
+            o.sample,
+            o.score,
+            o.meets_criteria,
+            o.standing_until.map_or(String::new(), |t| format!("{t:?}")),
+            o.simulated_time,
+            o.foot_slide_mm[0],
+            o.foot_slide_mm[1],
+            o.reason.as_deref().unwrap_or("").replace('"', "'")
+        );
+    }
+    s
+}
+
+/// Two panels against log₁₀ of the spread: the share of samples that meet the criteria, and
+/// the score's quartiles beside the reference's score.
+pub fn svg(summaries: &[SpreadSummary], reference: f64) -> String {
+    use crate::svg::{Chart, Series, grid};
+    let x: Vec<f64> = summaries.iter().map(|s| s.spread.log10()).collect();
+    let series = |name: &str, y: Vec<f64>, dashed: bool| Series {
+        name: name.into(),
+        x: x.clone(),
+        y,
+        dashed,
+    };
+    let share = Chart {
+        title: "samples meeting the baseline criteria".into(),
+        x_label: "log10 relative spread".into(),
+        y_label: "share".into(),
+        series: vec![series(
+            "meeting the criteria",
+            summaries
+                .iter()
+                .map(|s| s.meeting_criteria as f64 / s.samples.max(1) as f64)
+                .collect(),
+            false,
+        )],
+        markers: Vec::new(),
+    };
+    let quartile = |k: usize| summaries.iter().map(|s| s.score_quantiles[k]).collect();
+    let scores = Chart {
+        title: "score".into(),
+        x_label: "log10 relative spread".into(),
+        y_label: "score".into(),
+        series: vec![
+            series("median", quartile(2), false),
+            series("lower quartile", quartile(1), true),
+            series("upper quartile", quartile(3), true),
+            series("unperturbed", vec![reference; summaries.len()], true),
+        ],
+        markers: Vec::new(),
+    };
+    grid(&[share, scores], 2)
+}
