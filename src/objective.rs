@@ -323,7 +323,9 @@ pub struct LoadShareSpec {
     pub name: String,
     /// Contact group whose share is limited (`foot_l`).
     pub group: String,
-    /// Contact groups whose summed vertical force is the whole; must include `group`.
+    /// Contact groups whose summed vertical force is the whole; must include `group`. Each
+    /// group's force is its ground load: what the chair applies to it (a foot on the seat's edge)
+    /// is left out, as the analysis's intact share leaves it out.
     pub of: Vec<String>,
     /// Largest share (0-1) that is not charged.
     pub max: f64,
@@ -865,7 +867,10 @@ impl Measures {
             if !spec.active_at(t) {
                 continue;
             }
-            let load = |g: usize| state.contacts[g].force.y.max(0.0);
+            let load = |g: usize| {
+                let c = &state.contacts[g];
+                (c.force.y - c.chair_force.y).max(0.0)
+            };
             let whole: f64 = ls.of.iter().map(|&g| load(g)).sum();
             if whole >= ls.min_load {
                 ls.sum += (load(ls.group) / whole - spec.max).max(0.0);

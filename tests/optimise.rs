@@ -1415,7 +1415,7 @@ fn the_load_share_term_charges_the_share_above_its_maximum() {
     let m = common::model("scenarios/models/baseline.ron");
     let group = |g: &str| m.contact_group_index(g).unwrap();
     let (left, right) = (group("foot_l"), group("foot_r"));
-    let run = |share: LoadShareSpec| {
+    let run_with = |share: LoadShareSpec, chair: bool| {
         let mut o = objective();
         o.load_share = vec![share];
         let mut measures = Measures::new(&o, &m).unwrap();
@@ -1436,6 +1436,9 @@ fn the_load_share_term_charges_the_share_above_its_maximum() {
             let whole = if s.time <= 1.5 { w } else { 0.3 * w };
             s.contacts[left].force.y = l * whole;
             s.contacts[right].force.y = (1.0 - l) * whole;
+            if chair {
+                s.contacts[left].chair_force.y = s.contacts[left].force.y;
+            }
             measures.update(&m, &s, 1e-3);
             bounds.push(measures.lower_bound());
         }
@@ -1443,9 +1446,16 @@ fn the_load_share_term_charges_the_share_above_its_maximum() {
         assert!(bounds.iter().all(|&b| b <= score.total + 1e-12));
         score
     };
+    let run = |share: LoadShareSpec| run_with(share, false);
     // 0.5-1 s: 0.8 of the load, 0.3 above the maximum, at every sample.
     let v = term(&run(prosthetic_share(0.5, Some(1.0))), "prosthetic_share");
     assert!((v - 0.3).abs() < 1e-9, "{v}");
+    // The same force applied by the chair is no ground load: the left foot's share is 0.
+    let v = term(
+        &run_with(prosthetic_share(0.5, Some(1.0)), true),
+        "prosthetic_share",
+    );
+    assert_eq!(v, 0.0);
     // 0-2 s: 0.3 for the first half, under the maximum to 1.5 s, and the light samples after
     // count 0.
     let score = run(prosthetic_share(0.0, None));
