@@ -510,10 +510,7 @@ fn robustness(
     json: bool,
     overrides: &[String],
 ) -> Result<()> {
-    if p.samples == 0 {
-        bail!("--samples must be at least 1");
-    }
-    if let Some(bad) = p.spread_error() {
+    if let Some(bad) = p.problem() {
         bail!("{bad}");
     }
     let (s, x, _) = scenario_and_values(input, scenario, overrides)?;
@@ -546,69 +543,34 @@ fn robustness(
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    let summaries = sts_opt::robustness::summarise(&outcomes, &p.spreads, duration);
-    let reference = &outcomes[0];
+    let summary = sts_opt::robustness::Summary {
+        perturbed: p.selected.len(),
+        seed: p.seed,
+        spreads: sts_opt::robustness::summarise(&outcomes, &p.spreads, duration),
+        reference: outcomes[0].clone(),
+    };
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     write_atomic(
         &out.join("robustness.csv"),
         sts_opt::robustness::csv(&outcomes).as_bytes(),
     )?;
-    let names: Vec<&str> = p
-        .selected
-        .iter()
-        .map(|&i| ev.scenario().params.params[i].name.as_str())
-        .collect();
-    let summary = serde_json::json!({
-        "perturbed": names.len(),
-        "seed": p.seed,
-        "reference": reference,
-        "spreads": summaries,
-    });
     write_atomic(
         &out.join("robustness.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
     write_atomic(
         &out.join("robustness.svg"),
-        sts_opt::robustness::svg(&summaries, reference.score).as_bytes(),
+        sts_opt::robustness::svg(&summary.spreads, summary.reference.score).as_bytes(),
     )?;
     if json {
         println!("{}", serde_json::to_string(&summary)?);
-        return Ok(());
-    }
-    println!(
-        "unperturbed: score {:?}, criteria {}; {} parameters perturbed, seed {}",
-        reference.score,
-        if reference.meets_criteria {
-            "met"
-        } else {
-            "not met"
-        },
-        names.len(),
-        p.seed
-    );
-    println!(
-        "spread     samples  meet criteria  standing at end  score min / q1 / median / q3 / max"
-    );
-    for m in &summaries {
-        let q = m.score_quantiles;
+    } else {
+        print!("{}", sts_opt::robustness::summary_text(&summary));
         println!(
-            "{:<10} {:>7}  {:>13}  {:>15}  {:.2} / {:.2} / {:.2} / {:.2} / {:.2}",
-            format!("{}%", m.spread * 100.0),
-            m.samples,
-            m.meeting_criteria,
-            m.standing_at_end,
-            q[0],
-            q[1],
-            q[2],
-            q[3],
-            q[4]
+            "wrote {}, robustness.json and robustness.svg",
+            out.join("robustness.csv").display()
         );
     }
-    println!(
-        "wrote {}, robustness.json and robustness.svg",
-        out.join("robustness.csv").display()
-    );
     Ok(())
 }
 

@@ -32,9 +32,12 @@ pub struct Perturbation {
 }
 
 impl Perturbation {
-    /// A message for the first spread outside (0, 0.1] (a larger one could turn a factor
-    /// negative), or for none at all.
-    pub fn spread_error(&self) -> Option<String> {
+    /// A message for no samples, or for the first spread outside (0, 0.1] (a larger one could
+    /// turn a factor negative), or for none at all.
+    pub fn problem(&self) -> Option<String> {
+        if self.samples == 0 {
+            return Some("--samples must be at least 1".into());
+        }
         if self.spreads.is_empty() {
             return Some("--spread needs at least one value".into());
         }
@@ -274,4 +277,47 @@ pub fn svg(summaries: &[SpreadSummary], reference: f64) -> String {
         markers: Vec::new(),
     };
     grid(&[share, scores], 2)
+}
+
+/// What `sts-opt robustness` writes to `robustness.json` and prints with `--json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Number of parameters perturbed.
+    pub perturbed: usize,
+    /// Seed of the deviations.
+    pub seed: u64,
+    /// The unperturbed simulation.
+    pub reference: Outcome,
+    /// One summary per spread.
+    pub spreads: Vec<SpreadSummary>,
+}
+
+/// The summary as the table `sts-opt robustness` prints.
+pub fn summary_text(s: &Summary) -> String {
+    let r = &s.reference;
+    let mut text = format!(
+        "unperturbed: score {:?}, criteria {}; {} parameters perturbed, seed {}\n\
+         spread     samples  meet criteria  standing at end  score min / q1 / median / q3 / max\n",
+        r.score,
+        if r.meets_criteria { "met" } else { "not met" },
+        s.perturbed,
+        s.seed
+    );
+    for m in &s.spreads {
+        let q = m.score_quantiles;
+        let _ = writeln!(
+            text,
+            "{:<10} {:>7}  {:>13}  {:>15}  {:.2} / {:.2} / {:.2} / {:.2} / {:.2}",
+            format!("{}%", m.spread * 100.0),
+            m.samples,
+            m.meeting_criteria,
+            m.standing_at_end,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            q[4]
+        );
+    }
+    text
 }

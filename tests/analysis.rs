@@ -596,14 +596,15 @@ fn robustness_perturbs_the_selected_parameters_by_seeded_normal_deviations() {
     };
     assert!(select(&locked, &[]).unwrap_err().contains("none free"));
 
-    let p = |spreads: Vec<f64>| Perturbation {
+    let p = |spreads: Vec<f64>, samples: usize| Perturbation {
         spreads,
-        samples: 1,
+        samples,
         seed: 1,
         selected: vec![0],
     };
-    assert_eq!(p(vec![0.001, 0.1]).spread_error(), None);
+    assert_eq!(p(vec![0.001, 0.1], 1).problem(), None);
     for bad in [vec![], vec![0.001, 0.0], vec![0.2], vec![f64::NAN]] {
-        assert!(p(bad.clone()).spread_error().is_some(), "{bad:?}");
+        assert!(p(bad.clone(), 1).problem().is_some(), "{bad:?}");
     }
+    assert!(p(vec![0.001], 0).problem().unwrap().contains("at least 1"));
 }
