@@ -5,9 +5,9 @@
 //! needs to know whether a setting holds within the tolerance a knee or ankle can be set to.
 //!
 //! Sample `k` multiplies each selected parameter `i` by `1 + spread · ε_ik`, ε ~ N(0, 1). The
-//! deviations ε of a sample depend on the seed and `k` only, so
-//! every spread perturbs in the same directions (the spreads differ in size alone) and the result
-//! is the same whatever the number of threads.
+//! deviations ε of a sample depend on the seed and `k` only, so every spread perturbs in the same
+//! directions (the spreads differ in size alone) and the result is the same whatever the number
+//! of threads.
 
 use crate::analysis::{CRITERIA_HORIZON, STANDING_PELVIS_HEIGHT, criteria, stand_measures};
 use crate::evaluate::Evaluator;
