@@ -2082,10 +2082,17 @@ fn also_scored_on_models_combine_into_the_score() {
     );
 }
 
+/// Continuation step 27 (a prosthesis model) over 0.255 s, with `extra` overrides.
+fn step_27(extra: &[&str]) -> Scenario {
+    quick(
+        "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron",
+        &[&["objective.duration=0.255"], extra].concat(),
+    )
+}
+
 #[test]
 fn random_perturbations_are_the_robustness_samples_and_scored_as_written() {
-    let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
-    let scenario = |extra: &[&str]| quick(step, &[&["objective.duration=0.255"], extra].concat());
+    let scenario = step_27;
     let own = scenario(&[]);
     let x = own.params.means();
     let free: Vec<usize> = (0..own.params.len())
@@ -2152,8 +2159,7 @@ fn random_perturbations_are_the_robustness_samples_and_scored_as_written() {
 
 #[test]
 fn perturbations_are_scored_and_combine_into_the_score() {
-    let step = "scenarios/continuation/27_rect_fem_44_standing_diagonal.ron";
-    let scenario = |extra: &[&str]| quick(step, &[&["objective.duration=0.255"], extra].concat());
+    let scenario = step_27;
     let own = scenario(&[]);
     let x = own.params.means();
     // Locked or free, a perturbation applies all the same.
