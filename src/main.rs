@@ -223,7 +223,9 @@ enum Command {
         /// Samples per spread.
         #[arg(long, default_value_t = 16)]
         samples: usize,
-        /// Seed of the deviations (sample k of every spread perturbs in the same directions).
+        /// Seed of the deviations (sample k of every spread perturbs in the same directions). A
+        /// result searched under `also_scored_randomly` with seed n is checked out of sample
+        /// with another seed: seed n's first samples are the ones it was searched on.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Perturb only the parameters matching this pattern (`*` = any characters; locked
