@@ -113,10 +113,52 @@ pub struct Outcome {
     pub standing_until: Option<f64>,
     /// Largest horizontal displacement of each calcaneus within 0–5 s (mm), right then left.
     pub foot_slide_mm: [f64; 2],
+    /// First time (s) the pelvis is more than [`DEPARTURE_DISTANCE`] from where it is at that
+    /// time in the unperturbed simulation; `None` if it never is while both are recorded (and
+    /// for the reference itself).
+    pub departs_at: Option<f64>,
+}
+
+/// Distance (m) between a sample's pelvis and the reference's at which the sample has left the
+/// reference's motion: 1 cm, far beyond the integrator's own error (0.3 mm between dt 0.25 and
+/// 0.125 ms over a rise) and well inside a fall.
+pub const DEPARTURE_DISTANCE: f64 = 0.01;
+
+/// The pelvis position (m) per frame of a trajectory, from `pelvis_tx`, `pelvis_ty`, `pelvis_tz`.
+pub fn pelvis_path(table: &Table) -> Result<Vec<[f64; 3]>, String> {
+    let [x, y, z] =
+        ["pelvis_tx", "pelvis_ty", "pelvis_tz"].map(|c| crate::analysis::column(table, c));
+    let (x, y, z) = (x?, y?, z?);
+    Ok((0..x.len()).map(|i| [x[i], y[i], z[i]]).collect())
+}
+
+/// The time (from `time`, s) of the first frame at which `path` is more than `distance` (m)
+/// from `reference`, frame by frame over the frames both have; `None` if there is none.
+pub fn departure(
+    time: &[f64],
+    reference: &[[f64; 3]],
+    path: &[[f64; 3]],
+    distance: f64,
+) -> Option<f64> {
+    reference
+        .iter()
+        .zip(path)
+        .zip(time)
+        .find(|((a, b), _)| {
+            let d: f64 = a.iter().zip(b.iter()).map(|(p, q)| (p - q) * (p - q)).sum();
+            d.sqrt() > distance
+        })
+        .map(|(_, &t)| t)
 }
 
 /// The outcome of a simulation from its score and recorded trajectory.
-pub fn outcome(spread: f64, sample: u64, score: &Score, table: &Table) -> Result<Outcome, String> {
+pub fn outcome(
+    spread: f64,
+    sample: u64,
+    score: &Score,
+    table: &Table,
+    departs_at: Option<f64>,
+) -> Result<Outcome, String> {
     let c = criteria(table, CRITERIA_HORIZON)?;
     let stand = stand_measures(table, STANDING_PELVIS_HEIGHT)?;
     Ok(Outcome {
@@ -128,12 +170,14 @@ pub fn outcome(spread: f64, sample: u64, score: &Score, table: &Table) -> Result
         meets_criteria: c.all_met(),
         standing_until: stand.standing.map(|(_, to)| to),
         foot_slide_mm: c.foot_slide.map(|d| d * 1e3),
+        departs_at,
     })
 }
 
 /// The unperturbed reference (first) and every sample of every spread (spread by spread), each
-/// simulated with a trajectory frame every `interval` steps; samples run in parallel on rayon's
-/// threads, `done` is called after each.
+/// simulated with a trajectory frame every `interval` steps and compared with the reference's
+/// pelvis path ([`departure`]); the samples run in parallel on rayon's threads, after the
+/// reference, and `done` is called after each simulation.
 pub fn run(
     evaluator: &Evaluator,
     x: &[f64],
@@ -141,26 +185,29 @@ pub fn run(
     interval: u64,
     done: &(dyn Fn() + Sync),
 ) -> Result<Vec<Outcome>, String> {
-    let jobs: Vec<(f64, u64)> = std::iter::once((0.0, 0))
-        .chain(
-            p.spreads
-                .iter()
-                .flat_map(|&s| (1..=p.samples as u64).map(move |k| (s, k))),
-        )
+    let (score, table) = evaluator.evaluate_recorded(x, interval);
+    done();
+    let time = crate::analysis::column(&table, "time")?;
+    let reference_path = pelvis_path(&table)?;
+    let reference = outcome(0.0, 0, &score, &table, None)?;
+    let jobs: Vec<(f64, u64)> = p
+        .spreads
+        .iter()
+        .flat_map(|&s| (1..=p.samples as u64).map(move |k| (s, k)))
         .collect();
-    jobs.par_iter()
+    let samples: Vec<Outcome> = jobs
+        .par_iter()
         .map(|&(spread, sample)| {
-            let y = if sample == 0 {
-                x.to_vec()
-            } else {
-                let eps = normal_deviations(p.seed, sample, p.selected.len());
-                perturb(x, &p.selected, &eps, spread)
-            };
+            let eps = normal_deviations(p.seed, sample, p.selected.len());
+            let y = perturb(x, &p.selected, &eps, spread);
             let (score, table) = evaluator.evaluate_recorded(&y, interval);
             done();
-            outcome(spread, sample, &score, &table)
+            let path = pelvis_path(&table)?;
+            let departs = departure(&time, &reference_path, &path, DEPARTURE_DISTANCE);
+            outcome(spread, sample, &score, &table, departs)
         })
-        .collect()
+        .collect::<Result<_, String>>()?;
+    Ok(std::iter::once(reference).chain(samples).collect())
 }
 
 /// Quantile `q` (0–1) of sorted values, interpolated linearly between ranks.
@@ -183,6 +230,10 @@ pub struct SpreadSummary {
     pub standing_at_end: usize,
     /// Lowest, lower quartile, median, upper quartile and highest score.
     pub score_quantiles: [f64; 5],
+    /// How many leave the reference's motion ([`Outcome::departs_at`]).
+    pub departing: usize,
+    /// Median time (s) at which those leave it; `None` if none does.
+    pub median_departure: Option<f64>,
 }
 
 /// One summary per spread, in the order of `spreads`, of the outcomes with that spread.
@@ -196,6 +247,8 @@ pub fn summarise(outcomes: &[Outcome], spreads: &[f64], duration: f64) -> Vec<Sp
                 .collect();
             let mut scores: Vec<f64> = of.iter().map(|o| o.score).collect();
             scores.sort_by(f64::total_cmp);
+            let mut departures: Vec<f64> = of.iter().filter_map(|o| o.departs_at).collect();
+            departures.sort_by(f64::total_cmp);
             SpreadSummary {
                 spread,
                 samples: of.len(),
@@ -209,6 +262,8 @@ pub fn summarise(outcomes: &[Outcome], spreads: &[f64], duration: f64) -> Vec<Sp
                     })
                     .count(),
                 score_quantiles: [0.0, 0.25, 0.5, 0.75, 1.0].map(|q| quantile(&scores, q)),
+                departing: departures.len(),
+                median_departure: (!departures.is_empty()).then(|| quantile(&departures, 0.5)),
             }
         })
         .collect()
@@ -217,18 +272,19 @@ pub fn summarise(outcomes: &[Outcome], spreads: &[f64], duration: f64) -> Vec<Sp
 /// The outcomes as CSV, one row per simulation (the reference first).
 pub fn csv(outcomes: &[Outcome]) -> String {
     let mut s = String::from(
-        "spread,sample,score,meets_criteria,standing_until_s,simulated_time_s,\
+        "spread,sample,score,meets_criteria,standing_until_s,departs_at_s,simulated_time_s,\
          slide_r_mm,slide_l_mm,reason\n",
     );
     for o in outcomes {
         let _ = writeln!(
             s,
-            "{:?},{},{:?},{},{},{:?},{:.3},{:.3},\"{}\"",
+            "{:?},{},{:?},{},{},{},{:?},{:.3},{:.3},\"{}\"",
             o.spread,
             o.sample,
             o.score,
             o.meets_criteria,
             o.standing_until.map_or(String::new(), |t| format!("{t:?}")),
+            o.departs_at.map_or(String::new(), |t| format!("{t:?}")),
             o.simulated_time,
             o.foot_slide_mm[0],
             o.foot_slide_mm[1],
@@ -297,7 +353,8 @@ pub fn summary_text(s: &Summary) -> String {
     let r = &s.reference;
     let mut text = format!(
         "unperturbed: score {:?}, criteria {}; {} parameters perturbed, seed {}\n\
-         spread     samples  meet criteria  standing at end  score min / q1 / median / q3 / max\n",
+         spread     samples  meet criteria  standing at end  leave the motion (median s)  \
+         score min / q1 / median / q3 / max\n",
         r.score,
         if r.meets_criteria { "met" } else { "not met" },
         s.perturbed,
@@ -307,11 +364,17 @@ pub fn summary_text(s: &Summary) -> String {
         let q = m.score_quantiles;
         let _ = writeln!(
             text,
-            "{:<10} {:>7}  {:>13}  {:>15}  {:.2} / {:.2} / {:.2} / {:.2} / {:.2}",
+            "{:<10} {:>7}  {:>13}  {:>15}  {:>27}  {:.2} / {:.2} / {:.2} / {:.2} / {:.2}",
             format!("{}%", m.spread * 100.0),
             m.samples,
             m.meeting_criteria,
             m.standing_at_end,
+            format!(
+                "{}{}",
+                m.departing,
+                m.median_departure
+                    .map_or(String::new(), |t| format!(" ({t:.2})"))
+            ),
             q[0],
             q[1],
             q[2],

@@ -516,6 +516,7 @@ fn robustness_summaries_count_and_rank_the_samples_of_each_spread() {
             meets_criteria: meets,
             standing_until: Some(until),
             foot_slide_mm: [0.0; 2],
+            departs_at: (!meets).then_some(until - 1.0),
         };
     let outcomes = [
         outcome(0.0, 0, 1.0, true, 5.5, 5.5),
@@ -532,6 +533,7 @@ fn robustness_summaries_count_and_rank_the_samples_of_each_spread() {
         "the reference is not a sample; a rise given up is not standing at the end"
     );
     assert_eq!(s[0].score_quantiles, [2.0, 3.0, 4.0, 6.5, 9.0]);
+    assert_eq!((s[0].departing, s[0].median_departure), (2, Some(3.75)));
     assert_eq!((s[1].samples, s[1].meeting_criteria), (1, 0));
     assert_eq!(s[1].score_quantiles, [30.0; 5]);
     let csv = sts_opt::robustness::csv(&outcomes);
@@ -540,8 +542,40 @@ fn robustness_summaries_count_and_rank_the_samples_of_each_spread() {
         csv.lines()
             .nth(4)
             .unwrap()
-            .starts_with("0.001,3,9.0,false,4.0,4.2,"),
+            .starts_with("0.001,3,9.0,false,4.0,3.0,4.2,"),
         "{csv}"
+    );
+}
+
+#[test]
+fn a_sample_departs_where_its_pelvis_is_first_a_distance_from_the_reference() {
+    use sts_opt::robustness::{departure, pelvis_path};
+    let time = times(6, 0.5);
+    let reference: Vec<[f64; 3]> = time.iter().map(|&t| [0.1 * t, 0.9, 0.0]).collect();
+    // 0, 3, 6, 8 mm apart sideways (and 1 mm forward: 8.06 mm), then 12 mm.
+    let path: Vec<[f64; 3]> = reference
+        .iter()
+        .zip([0.0, 0.003, 0.006, 0.008, 0.012, 0.02])
+        .enumerate()
+        .map(|(i, (p, dz))| [p[0] + if i == 3 { 0.001 } else { 0.0 }, p[1], dz])
+        .collect();
+    assert_eq!(departure(&time, &reference, &path, 0.01), Some(2.0));
+    assert_eq!(departure(&time, &reference, &path, 0.008), Some(1.5));
+    assert_eq!(departure(&time, &reference, &reference, 0.0), None);
+    assert_eq!(
+        departure(&time, &reference, &path[..4], 0.01),
+        None,
+        "only the frames both have count"
+    );
+    let t = Table {
+        labels: ["time", "pelvis_tx", "pelvis_ty", "pelvis_tz"]
+            .map(String::from)
+            .to_vec(),
+        rows: vec![vec![0.0, 0.1, 0.2, 0.3], vec![0.5, 0.4, 0.5, 0.6]],
+    };
+    assert_eq!(
+        pelvis_path(&t).unwrap(),
+        vec![[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]]
     );
 }
 

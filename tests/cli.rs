@@ -800,6 +800,8 @@ fn robustness_writes_its_table_summary_and_plot_and_refuses_bad_settings() {
     assert_eq!(spreads.len(), 2);
     assert_eq!(spreads[1]["spread"], 0.01);
     assert_eq!(spreads[1]["samples"], 2);
+    assert!(spreads[1]["departing"].as_u64().unwrap() <= 2);
+    assert!(summary["reference"]["departs_at"].is_null());
     assert_eq!(summary["perturbed"], 301, "the baseline's free parameters");
     // The reference is `eval`'s score of the same file under the same overrides.
     let eval_out = dir.join("eval");

@@ -2138,6 +2138,7 @@ fn random_perturbations_are_the_robustness_samples_and_scored_as_written() {
     assert_eq!(score.total, (totals[0] + totals[1] + totals[2]) / 3.0);
     assert_eq!((outcomes[0].spread, outcomes[0].sample), (0.0, 0));
     assert_eq!((outcomes[2].spread, outcomes[2].sample), (0.01, 2));
+    assert_eq!(outcomes[0].departs_at, None);
 
     // A spread outside (0, 0.1] and no samples are refused where the scenario writes them.
     for (set, says) in [
