@@ -1,8 +1,7 @@
 //! One evaluation: bind a parameter vector to the scenario's controller and prosthesis, simulate
 //! the rise from the settled seated state, and score it (on the scenario's model, and on each of
 //! its `also_scored_on` models and under its `also_scored_with` and `also_scored_randomly`
-//! perturbations, whose scores it
-//! combines: their mean or the worst).
+//! perturbations, whose scores it combines: their mean or the worst).
 //! Deterministic: the same vector always gives the bitwise same score.
 
 use crate::model::Model;
@@ -190,11 +189,7 @@ impl Evaluator {
             let candidate = if case.factors.is_empty() {
                 x
             } else {
-                perturbed.clear();
-                perturbed.extend_from_slice(x);
-                for &(i, factor) in &case.factors {
-                    perturbed[i] *= factor;
-                }
+                crate::params::scaled_into(x, &case.factors, &mut perturbed);
                 &perturbed
             };
             let other = self.run_on(settled, candidate, None, budget(sum));
@@ -251,7 +246,7 @@ impl Evaluator {
         }
         let dt = model.time_step;
         let steps = (s.spec.objective.duration / dt).round() as u64;
-        let check_every = (CUT_CHECK_INTERVAL / dt).round().max(1.0) as u64;
+        let check_every = crate::sim::steps_in(CUT_CHECK_INTERVAL, dt);
         let mut end = End::Complete;
         for k in 1..=steps {
             if let Err(e) = sim.step(&mut controller) {

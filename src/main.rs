@@ -517,7 +517,7 @@ fn robustness(
     }
     let (s, x, _) = scenario_and_values(input, scenario, overrides)?;
     p.selected = sts_opt::robustness::select(&s.params, only).map_err(|e| anyhow::anyhow!(e))?;
-    let interval = (0.01 / s.model.time_step).round().max(1.0) as u64;
+    let interval = sts_opt::sim::steps_in(0.01, s.model.time_step);
     let duration = s.spec.objective.duration;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(s.spec.optimizer.threads)
@@ -1040,7 +1040,7 @@ fn optimise(
         && outcome == Outcome::Finished
     {
         let s = ev.scenario();
-        let interval = (0.01 / s.model.time_step).round().max(1.0) as u64;
+        let interval = sts_opt::sim::steps_in(0.01, s.model.time_step);
         let (score, table) = ev.evaluate_recorded(&b.x, interval);
         let history = sts_opt::report::read_history(&dir.join("history.csv"))
             .map_err(|e| anyhow::anyhow!(e))?;
@@ -1376,7 +1376,7 @@ fn run(cli: Cli) -> Result<()> {
             let title = format!("sts-opt report: {} ({})", s.spec.name, input.display());
             let model = sts_opt::evaluate::model_with_prosthesis(&s, &x);
             // Frames at 100 Hz.
-            let interval = (0.01 / model.time_step).round().max(1.0) as u64;
+            let interval = sts_opt::sim::steps_in(0.01, model.time_step);
             let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
@@ -1416,7 +1416,7 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(dt) = time_step {
                 s = s.with_time_step(dt).map_err(|e| anyhow::anyhow!(e))?;
             }
-            let interval = ((1.0 / rate) / s.model.time_step).round().max(1.0) as u64;
+            let interval = sts_opt::sim::steps_in(1.0 / rate, s.model.time_step);
             let name = s.model.name.clone();
             let ev = Evaluator::new(s);
             let (score, table) = ev.evaluate_recorded(&x, interval);
@@ -1512,7 +1512,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
             println!("{}", s.resolved_text());
-            let free = s.params.stds().iter().filter(|&&sd| sd > 0.0).count();
+            let free = s.params.free().len();
             println!(
                 "// {} parameters ({free} free, the rest locked at std 0), scenario hash {:016x}",
                 s.params.len(),
@@ -1540,7 +1540,7 @@ fn run(cli: Cli) -> Result<()> {
                 // A scenario: its reflex controller at the initial parameter means.
                 let s = load_scenario(&model, &[format!("objective.duration={duration:?}")])
                     .map_err(|e| anyhow::anyhow!("{e}"))?;
-                let interval = ((1.0 / rate) / s.model.time_step).round().max(1.0) as u64;
+                let interval = sts_opt::sim::steps_in(1.0 / rate, s.model.time_step);
                 let (x, name) = (s.params.means(), s.model.name.clone());
                 let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);
                 write_atomic(
@@ -1559,7 +1559,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             let m = Arc::new(load(&model)?);
             let mut controller = excitation_controller(&m, &excitation)?;
-            let interval = ((1.0 / rate) / m.time_step).round().max(1.0) as u64;
+            let interval = sts_opt::sim::steps_in(1.0 / rate, m.time_step);
             let mut sim = Simulation::new(m.clone());
             let rec = record(&mut sim, controller.as_mut(), duration, interval);
             let sto = out.join("trajectory.sto");

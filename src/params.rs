@@ -148,6 +148,13 @@ impl ParameterSpace {
         (x, missing)
     }
 
+    /// Indices of the free parameters (std > 0), in order.
+    pub fn free(&self) -> Vec<usize> {
+        (0..self.params.len())
+            .filter(|&i| self.params[i].std > 0.0)
+            .collect()
+    }
+
     /// Initial standard deviations.
     pub fn stds(&self) -> Vec<f64> {
         self.params.iter().map(|p| p.std).collect()
@@ -401,6 +408,43 @@ pub fn normal_deviations(seed: u64, sample: u64, count: usize) -> Vec<f64> {
         .collect()
 }
 
+/// Largest relative spread of a random perturbation: a factor 1 + spread·ε turns negative only
+/// for ε below −1/spread, −10 here, which a normal deviate never reaches in practice.
+pub const MAX_SPREAD: f64 = 0.1;
+
+/// Whether `spread` is a relative spread a random perturbation accepts: above 0, at most
+/// [`MAX_SPREAD`].
+pub fn is_valid_spread(spread: f64) -> bool {
+    spread.is_finite() && spread > 0.0 && spread <= MAX_SPREAD
+}
+
+/// The factors of random perturbation number `sample` of the parameters `selected`: (index,
+/// 1 + spread·ε) with ε from [`normal_deviations`]. A scenario's `also_scored_randomly` and
+/// `sts-opt robustness` both perturb with these, so their perturbation k is the same.
+pub fn random_factors(
+    selected: &[usize],
+    seed: u64,
+    sample: u64,
+    spread: f64,
+) -> Vec<(usize, f64)> {
+    let eps = normal_deviations(seed, sample, selected.len());
+    selected
+        .iter()
+        .zip(eps)
+        .map(|(&i, e)| (i, 1.0 + spread * e))
+        .collect()
+}
+
+/// `x` with each (index, factor) of `factors` applied (the value multiplied by the factor),
+/// written into `out`, which is cleared first.
+pub fn scaled_into(x: &[f64], factors: &[(usize, f64)], out: &mut Vec<f64>) {
+    out.clear();
+    out.extend_from_slice(x);
+    for &(i, factor) in factors {
+        out[i] *= factor;
+    }
+}
+
 /// Whether `name` matches `pattern`, where `*` stands for any run of characters (none included).
 pub fn matches_pattern(pattern: &str, name: &str) -> bool {
     let mut parts = pattern.split('*');
@@ -525,11 +569,18 @@ fn taken_from<'a>(
     }
 }
 
+/// Indices (in order) of the `names` that `pattern` matches ([`matches_pattern`]).
+pub fn indices_matching<'a>(names: impl Iterator<Item = &'a str>, pattern: &str) -> Vec<usize> {
+    names
+        .enumerate()
+        .filter(|(_, name)| matches_pattern(pattern, name))
+        .map(|(i, _)| i)
+        .collect()
+}
+
 /// Indices of the entries `pattern` matches, or a message naming `--option` if there are none.
 fn matching(file: &ParFile, option: &str, pattern: &str) -> Result<Vec<usize>, String> {
-    let hits: Vec<usize> = (0..file.entries.len())
-        .filter(|&i| matches_pattern(pattern, &file.entries[i].name))
-        .collect();
+    let hits = indices_matching(file.entries.iter().map(|e| e.name.as_str()), pattern);
     if hits.is_empty() {
         Err(format!("--{option} {pattern}: no parameter matches"))
     } else {

@@ -4,8 +4,10 @@
 //! own values and slides or falls with some of them changed by 0.1 %), and a prosthetics engineer
 //! needs to know whether a setting holds within the tolerance a knee or ankle can be set to.
 //!
-//! Sample `k` multiplies each selected parameter `i` by `1 + spread · ε_ik`, ε ~ N(0, 1). The
-//! deviations ε of a sample depend on the seed and `k` only, so every spread perturbs in the same
+//! Sample `k` multiplies each selected parameter `i` by `1 + spread · ε_ik`, ε ~ N(0, 1)
+//! ([`random_factors`], as a scenario's `also_scored_randomly` does, so that sample k here is
+//! bit for bit that scenario's perturbation k; bounds are not applied). The deviations ε of a
+//! sample depend on the seed and `k` only, so every spread perturbs in the same
 //! directions (the spreads differ in size alone) and the result is the same whatever the number
 //! of threads.
 
@@ -13,7 +15,9 @@ use crate::analysis::{CRITERIA_HORIZON, STANDING_PELVIS_HEIGHT, criteria, stand_
 use crate::evaluate::Evaluator;
 use crate::objective::Score;
 use crate::output::Table;
-use crate::params::{ParameterSpace, normal_deviations};
+use crate::params::{
+    MAX_SPREAD, ParameterSpace, indices_matching, is_valid_spread, random_factors, scaled_into,
+};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -43,51 +47,30 @@ impl Perturbation {
         }
         self.spreads
             .iter()
-            .find(|s| !(s.is_finite() && **s > 0.0 && **s <= 0.1))
-            .map(|s| format!("--spread {s}: a spread must be above 0 and at most 0.1"))
+            .find(|&&s| !is_valid_spread(s))
+            .map(|s| format!("--spread {s}: a spread must be above 0 and at most {MAX_SPREAD}"))
     }
-}
-
-/// `x` with each selected parameter `selected[j]` multiplied by `1 + spread · eps[j]`, the others
-/// unchanged: the same arithmetic as a scenario's `also_scored_randomly` perturbation, so that
-/// sample k here is bit for bit that scenario's perturbation k. Bounds are not applied (a
-/// parameter at a bound may leave it by the spread), as the optimiser's perturbations do not.
-pub fn perturb(x: &[f64], selected: &[usize], eps: &[f64], spread: f64) -> Vec<f64> {
-    let mut y = x.to_vec();
-    for (&i, e) in selected.iter().zip(eps) {
-        y[i] *= 1.0 + spread * e;
-    }
-    y
 }
 
 /// The parameters a robustness check perturbs: those matching any of `patterns` (`*` = any
 /// characters), or every free one (std > 0) when there are none; an error names a pattern that
 /// matches no parameter, or says that nothing is left to perturb.
 pub fn select(space: &ParameterSpace, patterns: &[String]) -> Result<Vec<usize>, String> {
-    for p in patterns {
-        if !space
-            .params
-            .iter()
-            .any(|d| crate::params::matches_pattern(p, &d.name))
-        {
-            return Err(format!("--only `{p}` matches no parameter of the scenario"));
-        }
-    }
-    let selected: Vec<usize> = space
-        .params
-        .iter()
-        .enumerate()
-        .filter(|(_, d)| {
-            if patterns.is_empty() {
-                d.std > 0.0
-            } else {
-                patterns
-                    .iter()
-                    .any(|p| crate::params::matches_pattern(p, &d.name))
+    let selected = if patterns.is_empty() {
+        space.free()
+    } else {
+        let mut chosen = vec![false; space.len()];
+        for p in patterns {
+            let hits = indices_matching(space.params.iter().map(|d| d.name.as_str()), p);
+            if hits.is_empty() {
+                return Err(format!("--only `{p}` matches no parameter of the scenario"));
             }
-        })
-        .map(|(i, _)| i)
-        .collect();
+            for i in hits {
+                chosen[i] = true;
+            }
+        }
+        (0..space.len()).filter(|&i| chosen[i]).collect()
+    };
     if selected.is_empty() {
         return Err("no parameter to perturb: the scenario has none free (give --only)".into());
     }
@@ -198,8 +181,12 @@ pub fn run(
     let samples: Vec<Outcome> = jobs
         .par_iter()
         .map(|&(spread, sample)| {
-            let eps = normal_deviations(p.seed, sample, p.selected.len());
-            let y = perturb(x, &p.selected, &eps, spread);
+            let mut y = Vec::new();
+            scaled_into(
+                x,
+                &random_factors(&p.selected, p.seed, sample, spread),
+                &mut y,
+            );
             let (score, table) = evaluator.evaluate_recorded(&y, interval);
             done();
             let path = pelvis_path(&table)?;

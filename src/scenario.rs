@@ -807,10 +807,11 @@ fn random_perturbations(
     params: &ParameterSpace,
 ) -> Result<Vec<Perturbed>, Problem> {
     let problem = |msg: String| ("also_scored_randomly".to_string(), msg);
-    if !(r.spread.is_finite() && r.spread > 0.0 && r.spread <= 0.1) {
+    if !crate::params::is_valid_spread(r.spread) {
         return Err(problem(format!(
-            "also_scored_randomly: spread {} must be above 0 and at most 0.1",
-            r.spread
+            "also_scored_randomly: spread {} must be above 0 and at most {}",
+            r.spread,
+            crate::params::MAX_SPREAD
         )));
     }
     if r.samples == 0 {
@@ -818,25 +819,16 @@ fn random_perturbations(
             "also_scored_randomly: samples must be at least 1".into(),
         ));
     }
-    let free: Vec<usize> = (0..params.len())
-        .filter(|&i| params.params[i].std > 0.0)
-        .collect();
+    let free = params.free();
     Ok((1..=r.samples)
-        .map(|k| {
-            let eps = crate::params::normal_deviations(r.seed, k, free.len());
-            Perturbed {
-                name: format!(
-                    "random perturbation {k} of {} free parameters (spread {}, seed {})",
-                    free.len(),
-                    r.spread,
-                    r.seed
-                ),
-                factors: free
-                    .iter()
-                    .zip(eps)
-                    .map(|(&i, e)| (i, 1.0 + r.spread * e))
-                    .collect(),
-            }
+        .map(|k| Perturbed {
+            name: format!(
+                "random perturbation {k} of {} free parameters (spread {}, seed {})",
+                free.len(),
+                r.spread,
+                r.seed
+            ),
+            factors: crate::params::random_factors(&free, r.seed, k, r.spread),
         })
         .collect())
 }

@@ -581,8 +581,10 @@ fn a_sample_departs_where_its_pelvis_is_first_a_distance_from_the_reference() {
 
 #[test]
 fn robustness_perturbs_the_selected_parameters_by_seeded_normal_deviations() {
-    use sts_opt::params::{ParamInit, ParameterSpace, normal_deviations};
-    use sts_opt::robustness::{Perturbation, perturb, select};
+    use sts_opt::params::{
+        ParamInit, ParameterSpace, normal_deviations, random_factors, scaled_into,
+    };
+    use sts_opt::robustness::{Perturbation, select};
     let a = normal_deviations(3, 1, 20_000);
     assert_eq!(a, normal_deviations(3, 1, 20_000), "seeded");
     assert_ne!(a[..5], normal_deviations(3, 2, 5)[..], "another sample");
@@ -599,10 +601,16 @@ fn robustness_perturbs_the_selected_parameters_by_seeded_normal_deviations() {
         "{mean} {var}"
     );
 
-    let y = perturb(&[1.0, 2.0, 4.0], &[0, 2], &[0.5, -2.0], 0.01);
+    let factors = random_factors(&[0, 2], 3, 1, 0.01);
+    assert_eq!(
+        factors,
+        vec![(0, 1.0 + 0.01 * a[0]), (2, 1.0 + 0.01 * a[1])]
+    );
+    let mut y = vec![9.0];
+    scaled_into(&[1.0, 2.0, 4.0], &factors, &mut y);
     assert_eq!(
         y,
-        vec![1.0 * (1.0 + 0.01 * 0.5), 2.0, 4.0 * (1.0 - 0.01 * 2.0)]
+        vec![1.0 * (1.0 + 0.01 * a[0]), 2.0, 4.0 * (1.0 + 0.01 * a[1])]
     );
 
     let mut space = ParameterSpace::default();

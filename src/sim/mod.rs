@@ -162,6 +162,12 @@ pub struct Simulation {
     steps: u64,
 }
 
+/// Whole steps of `time_step` (s) in `period` (s), at least 1: every how many steps a
+/// recording writes a frame, or a running check looks.
+pub fn steps_in(period: f64, time_step: f64) -> u64 {
+    (period / time_step).round().max(1.0) as u64
+}
+
 /// Friction forces below this (N) are not counted when they reverse between two steps.
 pub const REVERSAL_FORCE_THRESHOLD: f64 = 10.0;
 
