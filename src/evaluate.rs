@@ -25,8 +25,11 @@ pub struct Evaluator {
 struct Case {
     /// Index into `Evaluator::also`, or `None` for the scenario's model.
     model: Option<usize>,
-    /// (parameter index, factor) pairs applied to the candidate (none for another model).
+    /// (parameter index, factor) pairs applied to the candidate (none for another model);
+    /// for a redrawn random perturbation, generation 0's.
     factors: Vec<(usize, f64)>,
+    /// For a random perturbation drawn anew each generation, its number k (1..=samples).
+    redrawn_sample: Option<u64>,
     /// What the case is, for messages: the model file or the perturbation.
     name: String,
 }
@@ -100,11 +103,18 @@ impl Evaluator {
             .map(|(i, path)| Case {
                 model: Some(i),
                 factors: Vec::new(),
+                redrawn_sample: None,
                 name: path.clone(),
             });
+        let redrawn = scenario
+            .spec
+            .also_scored_randomly
+            .as_ref()
+            .is_some_and(|r| r.redrawn);
         let perturbations = scenario.perturbations.iter().map(|p| Case {
             model: None,
             factors: p.factors.clone(),
+            redrawn_sample: p.random_sample.filter(|_| redrawn),
             name: p.name.clone(),
         });
         let cases = models.chain(perturbations).collect();
@@ -128,16 +138,25 @@ impl Evaluator {
         &self.scenario
     }
 
-    /// Score of the parameter vector `x`.
+    /// Score of the parameter vector `x` (random perturbations drawn anew each generation take
+    /// generation 0's draws).
     pub fn evaluate(&self, x: &[f64]) -> Score {
-        self.run(x, None, None)
+        self.run(x, 0, None, None)
     }
 
     /// Score of `x`, or, as soon as its score's lower bound ([`Measures::lower_bound`], checked
     /// every [`CUT_CHECK_INTERVAL`] s) exceeds `cutoff`, that bound with the reason `cut at …`.
     /// A cut candidate's score is therefore above the cutoff and never above its full score.
     pub fn evaluate_with_cutoff(&self, x: &[f64], cutoff: f64) -> Score {
-        self.run(x, None, Some(cutoff))
+        self.run(x, 0, None, Some(cutoff))
+    }
+
+    /// Score of `x` in generation `generation` of a run (0: outside a run), cut above `cutoff`
+    /// where given: the same as [`Self::evaluate`] and [`Self::evaluate_with_cutoff`] except that
+    /// random perturbations drawn anew each generation (`also_scored_randomly`'s `redrawn`)
+    /// are that generation's: perturbation k is random perturbation generation·samples + k.
+    pub fn evaluate_in_generation(&self, x: &[f64], generation: u64, cutoff: Option<f64>) -> Score {
+        self.run(x, generation, None, cutoff)
     }
 
     /// Score and trajectory (a frame every `interval` steps) of `x`.
@@ -146,7 +165,7 @@ impl Evaluator {
             labels: trajectory_labels(&self.scenario.model),
             rows: Vec::new(),
         };
-        let score = self.run(x, Some((&mut table, interval.max(1))), None);
+        let score = self.run(x, 0, Some((&mut table, interval.max(1))), None);
         (score, table)
     }
 
@@ -157,7 +176,13 @@ impl Evaluator {
     /// the score does too and the rest are not simulated; each model's own cutoff is what is
     /// left of that sum, or the cutoff itself for the worst. With no other models this is the
     /// scenario model's score exactly (× 1 and ÷ 1 are exact).
-    fn run(&self, x: &[f64], recording: Option<(&mut Table, u64)>, cutoff: Option<f64>) -> Score {
+    fn run(
+        &self,
+        x: &[f64],
+        generation: u64,
+        recording: Option<(&mut Table, u64)>,
+        cutoff: Option<f64>,
+    ) -> Score {
         let worst = self.scenario.spec.also_scored_as == Combine::Worst;
         let models = (1 + self.cases.len()) as f64;
         let budget = |sum: f64| {
@@ -186,10 +211,26 @@ impl Evaluator {
                 }
             }
             let settled = case.model.map_or(&self.template, |i| &self.also[i]);
-            let candidate = if case.factors.is_empty() {
+            let drawn;
+            let factors = match (
+                case.redrawn_sample,
+                &self.scenario.spec.also_scored_randomly,
+            ) {
+                (Some(k), Some(r)) if generation > 0 => {
+                    drawn = crate::params::random_factors(
+                        &self.scenario.random_selection,
+                        r.seed,
+                        generation * r.samples + k,
+                        r.spread,
+                    );
+                    &drawn
+                }
+                _ => &case.factors,
+            };
+            let candidate = if factors.is_empty() {
                 x
             } else {
-                crate::params::scaled_into(x, &case.factors, &mut perturbed);
+                crate::params::scaled_into(x, factors, &mut perturbed);
                 &perturbed
             };
             let other = self.run_on(settled, candidate, None, budget(sum));

@@ -155,6 +155,27 @@ impl ParameterSpace {
             .collect()
     }
 
+    /// Indices, in order, of the parameters matching any of `patterns` (`*` = any characters;
+    /// locked ones included), or of the free ones when there are no patterns: what a random
+    /// perturbation perturbs (`also_scored_randomly`'s `only`, `robustness --only`). A pattern
+    /// that matches nothing is returned as the error.
+    pub fn selected<'a>(&self, patterns: &'a [String]) -> Result<Vec<usize>, &'a str> {
+        if patterns.is_empty() {
+            return Ok(self.free());
+        }
+        let mut chosen = vec![false; self.params.len()];
+        for p in patterns {
+            let hits = indices_matching(self.params.iter().map(|d| d.name.as_str()), p);
+            if hits.is_empty() {
+                return Err(p);
+            }
+            for i in hits {
+                chosen[i] = true;
+            }
+        }
+        Ok((0..self.params.len()).filter(|&i| chosen[i]).collect())
+    }
+
     /// Initial standard deviations.
     pub fn stds(&self) -> Vec<f64> {
         self.params.iter().map(|p| p.std).collect()

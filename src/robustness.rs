@@ -15,9 +15,7 @@ use crate::analysis::{CRITERIA_HORIZON, STANDING_PELVIS_HEIGHT, criteria, stand_
 use crate::evaluate::Evaluator;
 use crate::objective::Score;
 use crate::output::Table;
-use crate::params::{
-    MAX_SPREAD, ParameterSpace, indices_matching, is_valid_spread, random_factors, scaled_into,
-};
+use crate::params::{MAX_SPREAD, ParameterSpace, is_valid_spread, random_factors, scaled_into};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -56,21 +54,9 @@ impl Perturbation {
 /// characters), or every free one (std > 0) when there are none; an error names a pattern that
 /// matches no parameter, or says that nothing is left to perturb.
 pub fn select(space: &ParameterSpace, patterns: &[String]) -> Result<Vec<usize>, String> {
-    let selected = if patterns.is_empty() {
-        space.free()
-    } else {
-        let mut chosen = vec![false; space.len()];
-        for p in patterns {
-            let hits = indices_matching(space.params.iter().map(|d| d.name.as_str()), p);
-            if hits.is_empty() {
-                return Err(format!("--only `{p}` matches no parameter of the scenario"));
-            }
-            for i in hits {
-                chosen[i] = true;
-            }
-        }
-        (0..space.len()).filter(|&i| chosen[i]).collect()
-    };
+    let selected = space
+        .selected(patterns)
+        .map_err(|p| format!("--only `{p}` matches no parameter of the scenario"))?;
     if selected.is_empty() {
         return Err("no parameter to perturb: the scenario has none free (give --only)".into());
     }

@@ -228,9 +228,10 @@ pub struct ScenarioSpec {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub also_scored_with: Vec<BTreeMap<String, f64>>,
     /// Random perturbations every candidate is also scored under, on `model`, for a result that
-    /// does not hang on its exact values: perturbation k multiplies every free parameter by
-    /// `1 + spread · ε` (ε ~ N(0, 1), drawn from `seed` and k alone, the same for every
-    /// candidate), and its total joins the `also_scored_with` totals, after them.
+    /// does not hang on its exact values: perturbation k multiplies every free parameter (or
+    /// those `only` names) by `1 + spread · ε` (ε ~ N(0, 1), drawn from `seed` and k alone, the
+    /// same for every candidate; with `redrawn`, anew each generation), and its total joins the
+    /// `also_scored_with` totals, after them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub also_scored_randomly: Option<RandomPerturbations>,
     /// How the totals on `model`, the `also_scored_on` models and the `also_scored_with`
@@ -321,7 +322,7 @@ type AddParam<'a> =
     dyn FnMut(&mut ParameterSpace, String, ParamInit) -> Result<usize, Problem> + 'a;
 
 /// Random relative perturbations of the free parameters (`also_scored_randomly`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RandomPerturbations {
     /// Relative standard deviation (0.0003 = 0.03 %), above 0 and at most 0.1.
@@ -331,6 +332,23 @@ pub struct RandomPerturbations {
     /// Seed of the deviations.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// Patterns (`*` = any characters) of the parameters perturbed, locked ones included
+    /// (`["prosthesis.*"]`: a controller that tolerates the prosthesis's setting); empty, every
+    /// free parameter. Left out of a written scenario when empty, so that older scenarios keep
+    /// their hash.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub only: Vec<String>,
+    /// Draw the perturbations anew every generation of a run, so that a search cannot learn a
+    /// fixed few: generation g's perturbation k is random perturbation g·samples + k (the same
+    /// for every candidate of the generation, so that they are ranked under equal conditions,
+    /// and `robustness --seed` with that sample number reproduces it). Outside a run (`eval`,
+    /// the starting point) the draws are those of generation 0, perturbations 1..=samples.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub redrawn: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 fn default_seed() -> u64 {
@@ -344,6 +362,9 @@ pub struct Perturbed {
     pub name: String,
     /// (parameter index, factor) pairs.
     pub factors: Vec<(usize, f64)>,
+    /// For an `also_scored_randomly` perturbation, its number k (1..=samples): which draw it
+    /// is redrawn as in each generation.
+    pub random_sample: Option<u64>,
 }
 
 /// How a candidate's totals on several models make its score.
@@ -378,8 +399,11 @@ pub struct Scenario {
     pub model: Arc<Model>,
     /// The `also_scored_on` models, in order.
     pub also_models: Vec<Arc<Model>>,
-    /// The `also_scored_with` perturbations, then the `also_scored_randomly` ones, in order.
+    /// The `also_scored_with` perturbations, then the `also_scored_randomly` ones (generation
+    /// 0's draws), in order.
     pub perturbations: Vec<Perturbed>,
+    /// The parameters `also_scored_randomly` perturbs (empty without it), in order.
+    pub random_selection: Vec<usize>,
     /// Free parameters.
     pub params: ParameterSpace,
     /// Controller layout.
@@ -779,9 +803,12 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         init_report = params.apply_init(&par, spec.optimizer.init_use_values);
     }
     let mut perturbations = perturbations;
+    let mut random_selection = Vec::new();
     if let Some(r) = &spec.also_scored_randomly {
-        perturbations
-            .extend(random_perturbations(r, &params).map_err(|(needle, msg)| fail(&needle, msg))?);
+        let (selection, random) =
+            random_perturbations(r, &params).map_err(|(needle, msg)| fail(&needle, msg))?;
+        perturbations.extend(random);
+        random_selection = selection;
     }
     let resolved = resolved_ron(&spec);
     Ok(Scenario {
@@ -792,6 +819,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         model: Arc::new(model),
         also_models,
         perturbations,
+        random_selection,
         params,
         layout,
         prosthesis,
@@ -800,12 +828,14 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
     })
 }
 
-/// The `also_scored_randomly` perturbations of the free parameters (std > 0, after the init
-/// file); a spread outside (0, 0.1] or no samples is refused (located at the setting).
+/// The parameters `also_scored_randomly` perturbs (its `only` patterns' matches, or the free
+/// ones: std > 0 after the init file) and its generation-0 perturbations of them; a spread
+/// outside (0, 0.1], no samples, a pattern that matches nothing or nothing to perturb is refused
+/// (located at the setting, or at the pattern).
 fn random_perturbations(
     r: &RandomPerturbations,
     params: &ParameterSpace,
-) -> Result<Vec<Perturbed>, Problem> {
+) -> Result<(Vec<usize>, Vec<Perturbed>), Problem> {
     let problem = |msg: String| ("also_scored_randomly".to_string(), msg);
     if !crate::params::is_valid_spread(r.spread) {
         return Err(problem(format!(
@@ -819,18 +849,38 @@ fn random_perturbations(
             "also_scored_randomly: samples must be at least 1".into(),
         ));
     }
-    let free = params.free();
-    Ok((1..=r.samples)
+    let selection = params.selected(&r.only).map_err(|p| {
+        (
+            format!("{p:?}"),
+            format!("also_scored_randomly: `only` pattern `{p}` matches no parameter"),
+        )
+    })?;
+    if selection.is_empty() {
+        return Err(problem(
+            "also_scored_randomly: no parameter to perturb (none is free; give `only`)".into(),
+        ));
+    }
+    let what = if r.only.is_empty() {
+        format!("{} free parameters", selection.len())
+    } else {
+        format!("{} parameters ({})", selection.len(), r.only.join(", "))
+    };
+    let anew = if r.redrawn {
+        ", drawn anew each generation"
+    } else {
+        ""
+    };
+    let perturbations = (1..=r.samples)
         .map(|k| Perturbed {
             name: format!(
-                "random perturbation {k} of {} free parameters (spread {}, seed {})",
-                free.len(),
-                r.spread,
-                r.seed
+                "random perturbation {k} of {what} (spread {}, seed {}{anew})",
+                r.spread, r.seed
             ),
-            factors: crate::params::random_factors(&free, r.seed, k, r.spread),
+            factors: crate::params::random_factors(&selection, r.seed, k, r.spread),
+            random_sample: Some(k),
         })
-        .collect())
+        .collect();
+    Ok((selection, perturbations))
 }
 
 /// The `also_scored_with` perturbations as (parameter index, factor) pairs; a name that is no
@@ -870,7 +920,11 @@ fn resolve_perturbations(
                 .map(|&(i, f)| format!("{} × {f}", params.params[i].name))
                 .collect::<Vec<_>>()
                 .join(", ");
-            Ok(Perturbed { name, factors })
+            Ok(Perturbed {
+                name,
+                factors,
+                random_sample: None,
+            })
         })
         .collect()
 }

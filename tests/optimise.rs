@@ -2159,6 +2159,119 @@ fn random_perturbations_are_the_robustness_samples_and_scored_as_written() {
 }
 
 #[test]
+fn random_perturbations_of_named_parameters_are_drawn_anew_each_generation() {
+    let own = step_27(&[]);
+    let x = own.params.means();
+    let prosthesis = own.params.selected(&["prosthesis.*".into()]).unwrap();
+    assert!(prosthesis.len() >= 4, "{prosthesis:?}");
+    let setting = "also_scored_randomly=(spread: 0.01, samples: 2, seed: 5, only: [\"prosthesis.*\"], redrawn: true)";
+    let redrawn = step_27(&[setting]);
+    assert_eq!(redrawn.random_selection, prosthesis);
+    let p = &redrawn.perturbations;
+    assert!(
+        p[0].name.contains("of 4 parameters (prosthesis.*)")
+            || p[0].name.contains("(prosthesis.*)")
+    );
+    assert!(
+        p[0].name.contains("drawn anew each generation"),
+        "{}",
+        p[0].name
+    );
+    assert_eq!(
+        p[1].factors,
+        sts_opt::params::random_factors(&prosthesis, 5, 2, 0.01)
+    );
+    let ev = Evaluator::new(redrawn);
+
+    // Outside a run (generation 0) the draws are perturbations 1 and 2; generation 1's are
+    // `robustness`'s samples 3 and 4 of the same seed and selection, bit for bit.
+    let unperturbed = Evaluator::new(own.clone());
+    let p = sts_opt::robustness::Perturbation {
+        spreads: vec![0.01],
+        samples: 4,
+        seed: 5,
+        selected: prosthesis,
+    };
+    let samples: Vec<f64> = sts_opt::robustness::run(&unperturbed, &x, &p, 40, &|| {})
+        .unwrap()
+        .iter()
+        .map(|o| o.score)
+        .collect();
+    assert_eq!(ev.evaluate(&x).also_scored, samples[1..3]);
+    assert_eq!(
+        ev.evaluate_in_generation(&x, 0, None).also_scored,
+        samples[1..3]
+    );
+    let first = ev.evaluate_in_generation(&x, 1, None);
+    assert_eq!(first.also_scored, samples[3..5]);
+    assert_eq!(first.total, (samples[0] + samples[3] + samples[4]) / 3.0);
+    assert_ne!(samples[1], samples[3], "another generation, other draws");
+
+    // Without `redrawn` every generation is scored under the same draws.
+    let fixed = Evaluator::new(step_27(&[
+        "also_scored_randomly=(spread: 0.01, samples: 2, seed: 5, only: [\"prosthesis.*\"])",
+    ]));
+    assert_eq!(
+        fixed.evaluate_in_generation(&x, 3, None).also_scored,
+        samples[1..3]
+    );
+
+    // A pattern that matches nothing is refused where the scenario writes it.
+    let patch = "ScenarioPatch(\n    base: \"BASE\",\n    set: { \"also_scored_randomly\": (spread: 0.01, samples: 2, only: [\"phase1.nothing.*\"]) },\n)";
+    let e = load_patch("random-only", patch).unwrap_err();
+    assert_eq!(e.line, 3, "{e}");
+    let at = patch.lines().nth(2).unwrap().find("\"phase1").unwrap() + 1;
+    assert_eq!(e.column, at, "{e}");
+    assert!(
+        e.message
+            .contains("`phase1.nothing.*` matches no parameter"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_resumed_run_under_redrawn_perturbations_equals_an_uninterrupted_one() {
+    let root = tmp("resume-redrawn");
+    let settings = [
+        "optimizer.rounds=2",
+        "optimizer.generations=2",
+        "also_scored_randomly=(spread: 0.01, samples: 1, redrawn: true)",
+    ];
+    let a = run_to_end(
+        quick("scenarios/baseline.ron", &settings),
+        &root,
+        "straight",
+        false,
+    );
+    let b = run_to_end(
+        quick("scenarios/baseline.ron", &settings),
+        &root,
+        "resumed",
+        true,
+    );
+    let fixed = run_to_end(
+        quick(
+            "scenarios/baseline.ron",
+            &settings[..2]
+                .iter()
+                .copied()
+                .chain(["also_scored_randomly=(spread: 0.01, samples: 1)"])
+                .collect::<Vec<_>>(),
+        ),
+        &root,
+        "fixed",
+        false,
+    );
+    let h = common::history_without_rates;
+    assert_eq!(h(&a), h(&b));
+    assert_ne!(
+        h(&a),
+        h(&fixed),
+        "the draws change from generation to generation"
+    );
+}
+
+#[test]
 fn perturbations_are_scored_and_combine_into_the_score() {
     let scenario = step_27;
     let own = scenario(&[]);

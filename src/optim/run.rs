@@ -312,6 +312,12 @@ fn save(dir: &Path, s: &Scenario, cp: &Checkpoint, improved: bool) -> Result<(),
     write_atomic(&p, text.as_bytes()).map_err(io(&p))
 }
 
+/// The run-wide number (from 1) of the generation member `k` is about to evaluate: round r's
+/// generation g is r·generation_limit + g, so that it is the same however the run was resumed.
+fn run_generation(cp: &Checkpoint, k: usize) -> u64 {
+    cp.round as u64 * cp.generation_limit + cp.members[k].generations + 1
+}
+
 /// Advances one generation of every active member: asks, evaluates all candidates in parallel,
 /// tells, records history. Returns whether the run's best improved.
 fn generation(cp: &mut Checkpoint, ev: &Evaluator, pool: &rayon::ThreadPool, dir: &Path) -> bool {
@@ -338,10 +344,7 @@ fn generation(cp: &mut Checkpoint, ev: &Evaluator, pool: &rayon::ThreadPool, dir
     let scores: Vec<Score> = pool.install(|| {
         asked
             .par_iter()
-            .map(|(k, x)| match cutoffs[*k] {
-                Some(c) => ev.evaluate_with_cutoff(x, c),
-                None => ev.evaluate(x),
-            })
+            .map(|(k, x)| ev.evaluate_in_generation(x, run_generation(cp, *k), cutoffs[*k]))
             .collect()
     });
     let rate = asked.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
