@@ -599,130 +599,12 @@ fn write_opensim_motion(out: &Path, model: &Model, table: &sts_opt::output::Tabl
     Ok(())
 }
 
-/// One sweep point's outcome.
-struct SweepRow {
-    point: Vec<f64>,
-    cost: f64,
-    grf_doa: f64,
-    knee_doa: f64,
-    /// Whether the point's best meets the baseline's criteria over 0–5 s (it stands).
-    meets_criteria: bool,
-}
-
 /// How a sweep starts: the initial guess, whether points chain, whether it continues a stopped
 /// sweep.
 struct SweepStart {
     init: Option<PathBuf>,
     chain: bool,
     resume: bool,
-}
-
-/// What every point of a sweep shares: the scenario file, its overrides, the scenario they
-/// load to (the initial guess), the swept parameters' indices, each point's worker threads
-/// (the cores shared among the points that run side by side) and whether points with a
-/// checkpoint continue from it.
-struct SweepSetup<'a> {
-    scenario: &'a Path,
-    overrides: &'a [String],
-    base: sts_opt::scenario::Scenario,
-    indices: Vec<usize>,
-    root: PathBuf,
-    threads: usize,
-    resume: bool,
-}
-
-impl SweepSetup<'_> {
-    /// The folder of point `k`.
-    fn point_dir(&self, k: usize) -> PathBuf {
-        self.root
-            .join(&self.base.spec.name)
-            .join(format!("point-{k}"))
-    }
-
-    /// Optimises point `k` (the swept values `point`) from `start` (a full parameter vector):
-    /// writes its start, the swept values locked (std 0), as the point's `start.par`, loads
-    /// the scenario with that as its init file (so the point's `scenario.ron` names where it
-    /// began), runs it (on resume, from its checkpoint where it has one) and scores its best;
-    /// returns the outcome and the best vector, or None when interrupted (before it started,
-    /// or checkpointed after a generation).
-    fn run_point(
-        &self,
-        k: usize,
-        point: &[f64],
-        start: &[f64],
-        interrupt: &Arc<AtomicBool>,
-    ) -> Result<Option<(SweepRow, Vec<f64>)>> {
-        if interrupt.load(Ordering::SeqCst) {
-            return Ok(None);
-        }
-        let mut values = start.to_vec();
-        let mut stds: Vec<f64> = self.base.params.params.iter().map(|p| p.std).collect();
-        for (&i, &v) in self.indices.iter().zip(point) {
-            values[i] = v;
-            stds[i] = 0.0;
-        }
-        let dir = self.point_dir(k);
-        std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
-        let start_par = dir.join("start.par");
-        let par = ParFile::new(&self.base.params, &values, &values, &stds);
-        write_atomic(&start_par, par.to_text().as_bytes())?;
-        let mut overrides = self.overrides.to_vec();
-        overrides.push(format!(
-            "optimizer.init_file={:?}",
-            start_par.display().to_string()
-        ));
-        overrides.push("optimizer.init_use_values=true".into());
-        let mut s = load_scenario(self.scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
-        s.spec.optimizer.threads = self.threads;
-        let (dir, mut cp) = if self.resume && dir.join("checkpoint.json").exists() {
-            let cp = read_checkpoint_of(
-                &dir,
-                &s,
-                "--resume needs the command line the sweep started with",
-            )
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-            (dir, cp)
-        } else {
-            let dir = create_run_dir(&s, &self.root, &format!("point-{k}"))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let cp = initial_checkpoint(&s);
-            (dir, cp)
-        };
-        let model = s.model.clone();
-        let ev = Evaluator::new(s);
-        let outcome = drive(&mut cp, &ev, &dir, Reporter::Quiet, interrupt)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if outcome == Outcome::Interrupted {
-            println!(
-                "  point {k} {point:?}: interrupted after {} evaluations, checkpointed",
-                cp.evaluations
-            );
-            return Ok(None);
-        }
-        let best = cp.best.context("no generation ran")?;
-        let (score, table) = ev.evaluate_recorded(&best.x, 10);
-        let (a, _) = sts_opt::report::analyse(&model, &table).map_err(|e| anyhow::anyhow!(e))?;
-        let meets_criteria = a.criteria.as_ref().is_some_and(|c| c.all_met());
-        println!(
-            "  point {k} {point:?}: cost {:.6}, GRF DoA {:.1} %, knee moment DoA {:.1} %, {}",
-            score.total,
-            a.grf_doa,
-            a.knee_doa,
-            if meets_criteria {
-                "meets the criteria"
-            } else {
-                "does not meet the criteria"
-            }
-        );
-        let row = SweepRow {
-            point: point.to_vec(),
-            cost: score.total,
-            grf_doa: a.grf_doa,
-            knee_doa: a.knee_doa,
-            meets_criteria,
-        };
-        Ok(Some((row, best.x)))
-    }
 }
 
 fn sweep(
@@ -737,7 +619,6 @@ fn sweep(
         chain,
         resume,
     } = start;
-    use rayon::prelude::*;
     let mut overrides: Vec<String> = Vec::new();
     let mut axis_args = Vec::new();
     for a in args {
@@ -773,33 +654,7 @@ fn sweep(
         .map(|a| sts_opt::sweep::parse_axis(a))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow::anyhow!(e))?;
-    let mut indices = Vec::new();
-    for a in &axes {
-        let i = base.params.index(&a.name).with_context(|| {
-            let close: Vec<&str> = base
-                .params
-                .params
-                .iter()
-                .map(|p| p.name.as_str())
-                .filter(|n| {
-                    n.starts_with("prosthesis.")
-                        || n.contains(a.name.split('.').next().unwrap_or(""))
-                })
-                .take(8)
-                .collect();
-            format!("unknown parameter `{}` (e.g. {})", a.name, close.join(", "))
-        })?;
-        let p = &base.params.params[i];
-        if let Some(v) = a.values.iter().find(|v| **v < p.min || **v > p.max) {
-            bail!(
-                "{} = {v} lies outside its bounds [{}, {}]",
-                a.name,
-                p.min,
-                p.max
-            );
-        }
-        indices.push(i);
-    }
+    let indices = sts_opt::sweep::indices_of(&base, &axes).map_err(|e| anyhow::anyhow!(e))?;
     let points = sts_opt::sweep::grid(&axes);
     let name = name.unwrap_or_else(default_run_name);
     let guess = base.params.means();
@@ -813,7 +668,7 @@ fn sweep(
         c.iter().filter(|order| !order.is_empty()).count()
     });
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let setup = SweepSetup {
+    let setup = sts_opt::sweep::Sweep {
         scenario,
         overrides: &overrides,
         root: results.join("sweeps").join(&name),
@@ -848,42 +703,11 @@ fn sweep(
     let interrupt = interrupt_on_ctrl_c(
         "the running points finish their generation and checkpoint, no new point starts",
     );
-    let rows: Vec<Result<Option<SweepRow>>> = if let Some(chains) = &chains {
-        let mut rows: Vec<(usize, Result<Option<SweepRow>>)> = chains
-            .par_iter()
-            .flat_map_iter(|order| {
-                let mut from = guess.clone();
-                let mut failed = false;
-                order
-                    .iter()
-                    .map(|&k| {
-                        let outcome = if failed {
-                            Err(anyhow::anyhow!("point {k}: the point before it failed"))
-                        } else {
-                            setup.run_point(k, &points[k], &from, &interrupt)
-                        };
-                        let row = outcome.map(|done| {
-                            done.map(|(row, best)| {
-                                from = best;
-                                row
-                            })
-                        });
-                        failed = row.is_err();
-                        (k, row)
-                    })
-                    .collect::<Vec<_>>()
-            })
-            .collect();
-        rows.sort_by_key(|(k, _)| *k);
-        rows.into_iter().map(|(_, r)| r).collect()
-    } else {
-        points
-            .par_iter()
-            .enumerate()
-            .map(|(k, point)| Ok(setup.run_point(k, point, &guess, &interrupt)?.map(|d| d.0)))
-            .collect()
-    };
-    let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
+    let rows = setup
+        .run(&points, chains.as_ref(), &guess, &interrupt, &|line| {
+            println!("  {line}")
+        })
+        .map_err(|e| anyhow::anyhow!(e))?;
     let finished = rows.iter().filter(|r| r.is_some()).count();
     if finished < rows.len() {
         println!(
@@ -892,70 +716,16 @@ fn sweep(
         );
         return Ok(());
     }
-    let rows: Vec<SweepRow> = rows.into_iter().flatten().collect();
-    let mut csv = axes
-        .iter()
-        .map(|a| a.name.clone())
-        .collect::<Vec<_>>()
-        .join(",");
-    csv.push_str(",cost,grf_doa_percent,knee_moment_doa_percent,meets_criteria\n");
-    for SweepRow {
-        point: p,
-        cost,
-        grf_doa: g,
-        knee_doa: kd,
-        meets_criteria,
-    } in &rows
-    {
-        csv.push_str(&format!(
-            "{},{cost:?},{g:?},{kd:?},{meets_criteria}\n",
-            p.iter()
-                .map(|v| format!("{v:?}"))
-                .collect::<Vec<_>>()
-                .join(",")
-        ));
-    }
+    let rows: Vec<_> = rows.into_iter().flatten().collect();
     let root = &setup.root;
-    write_atomic(&root.join("sweep.csv"), csv.as_bytes())?;
-    let x: Vec<f64> = rows.iter().map(|r| r.point[0]).collect();
-    let standing: Vec<f64> = rows
-        .iter()
-        .filter(|r| r.meets_criteria)
-        .map(|r| r.point[0])
-        .collect();
-    let chart = |title: &str, unit: &str, y: Vec<f64>| sts_opt::svg::Chart {
-        title: title.into(),
-        x_label: axes[0].name.clone(),
-        y_label: unit.into(),
-        series: vec![sts_opt::svg::Series {
-            name: title.into(),
-            x: x.clone(),
-            y,
-            dashed: false,
-        }],
-        markers: standing.clone(),
-    };
-    let svg = sts_opt::svg::grid(
-        &[
-            chart(
-                "cost (vertical lines: points that meet the criteria)",
-                "score",
-                rows.iter().map(|r| r.cost).collect(),
-            ),
-            chart(
-                "vertical GRF asymmetry",
-                "%",
-                rows.iter().map(|r| r.grf_doa).collect(),
-            ),
-            chart(
-                "knee moment asymmetry",
-                "%",
-                rows.iter().map(|r| r.knee_doa).collect(),
-            ),
-        ],
-        3,
-    );
-    write_atomic(&root.join("sweep.svg"), svg.as_bytes())?;
+    write_atomic(
+        &root.join("sweep.csv"),
+        sts_opt::sweep::csv(&axes, &rows).as_bytes(),
+    )?;
+    write_atomic(
+        &root.join("sweep.svg"),
+        sts_opt::sweep::svg(&axes, &rows).as_bytes(),
+    )?;
     println!(
         "wrote {} and {}",
         root.join("sweep.csv").display(),
