@@ -144,18 +144,14 @@ impl Evaluator {
         self.run(x, 0, None, None)
     }
 
-    /// Score of `x`, or, as soon as its score's lower bound ([`Measures::lower_bound`], checked
-    /// every [`CUT_CHECK_INTERVAL`] s) exceeds `cutoff`, that bound with the reason `cut at …`.
-    /// A cut candidate's score is therefore above the cutoff and never above its full score.
-    pub fn evaluate_with_cutoff(&self, x: &[f64], cutoff: f64) -> Score {
-        self.run(x, 0, None, Some(cutoff))
-    }
-
-    /// Score of `x` in generation `generation` of a run (0: outside a run), cut above `cutoff`
-    /// where given: the same as [`Self::evaluate`] and [`Self::evaluate_with_cutoff`] except that
-    /// random perturbations drawn anew each generation (`also_scored_randomly`'s `redrawn`)
-    /// are that generation's: perturbation k is random perturbation generation·samples + k.
-    pub fn evaluate_in_generation(&self, x: &[f64], generation: u64, cutoff: Option<f64>) -> Score {
+    /// Score of `x` in generation `generation` of a run (0: outside a run), or, where a `cutoff`
+    /// is given, as soon as its score's lower bound ([`Measures::lower_bound`], checked every
+    /// [`CUT_CHECK_INTERVAL`] s) exceeds it, that bound with the reason `cut at …` (a cut
+    /// candidate's score is therefore above the cutoff and never above its full score). The
+    /// generation matters only to random perturbations drawn anew each generation
+    /// (`also_scored_randomly`'s `redrawn`): perturbation k is then random perturbation
+    /// generation·samples + k, and generation 0 is [`Self::evaluate`]'s.
+    pub fn evaluate_in(&self, x: &[f64], generation: u64, cutoff: Option<f64>) -> Score {
         self.run(x, generation, None, cutoff)
     }
 

@@ -1816,10 +1816,10 @@ fn a_cut_candidate_scores_a_lower_bound_of_its_full_score() {
     let full = ev.evaluate(&x);
     assert!(full.reason.is_none(), "runs to the end: {:?}", full.reason);
     // A cutoff above the full score never triggers: the bound only grows towards the score.
-    let kept = ev.evaluate_with_cutoff(&x, full.total * 1.01);
+    let kept = ev.evaluate_in(&x, 0, Some(full.total * 1.01));
     assert_eq!(kept, full);
     let cutoff = 0.5 * full.total;
-    let cut = ev.evaluate_with_cutoff(&x, cutoff);
+    let cut = ev.evaluate_in(&x, 0, Some(cutoff));
     let reason = cut.reason.clone().unwrap_or_default();
     assert!(reason.starts_with("cut at"), "{reason}");
     assert!(
@@ -2026,7 +2026,7 @@ fn also_scored_on_models_combine_into_the_score() {
     );
     // A cutoff below the mean stops early with a bound above the cutoff and not above the mean.
     let cutoff = score.total * 0.9;
-    let cut = both.evaluate_with_cutoff(&x, cutoff);
+    let cut = both.evaluate_in(&x, 0, Some(cutoff));
     assert!(cut.total > cutoff && cut.total <= score.total, "{cut:?}");
     assert!(cut.reason.is_some_and(|r| r.contains("cut")));
 
@@ -2043,14 +2043,14 @@ fn also_scored_on_models_combine_into_the_score() {
         on_own.total.min(on_r37.total),
         on_own.total.max(on_r37.total),
     );
-    let early = worst.evaluate_with_cutoff(&x, on_own.total * 0.5);
+    let early = worst.evaluate_in(&x, 0, Some(on_own.total * 0.5));
     assert!(early.also_scored.is_empty(), "{early:?}");
     assert!(early.total > on_own.total * 0.5 && early.total <= on_own.total);
     assert!(early.reason.is_some_and(|r| r.contains("cut")));
     // A cutoff just below the scenario model's own score: its bound never passes the cutoff
     // during the run, so the model finishes above it, and the other model is cut before it is
     // simulated.
-    let finished = worst.evaluate_with_cutoff(&x, on_own.total - 1e-9);
+    let finished = worst.evaluate_in(&x, 0, Some(on_own.total - 1e-9));
     assert!(finished.also_scored.is_empty(), "{finished:?}");
     assert_eq!(finished.total, on_own.total);
     assert!(
@@ -2060,7 +2060,7 @@ fn also_scored_on_models_combine_into_the_score() {
             .is_some_and(|r| r.starts_with("cut before") && r.contains("worst at least")),
         "{finished:?}"
     );
-    let between = worst.evaluate_with_cutoff(&x, (low + high) / 2.0);
+    let between = worst.evaluate_in(&x, 0, Some((low + high) / 2.0));
     assert!(
         between.total > (low + high) / 2.0 && between.total <= high,
         "{between:?}"
@@ -2198,11 +2198,8 @@ fn random_perturbations_of_named_parameters_are_drawn_anew_each_generation() {
         .map(|o| o.score)
         .collect();
     assert_eq!(ev.evaluate(&x).also_scored, samples[1..3]);
-    assert_eq!(
-        ev.evaluate_in_generation(&x, 0, None).also_scored,
-        samples[1..3]
-    );
-    let first = ev.evaluate_in_generation(&x, 1, None);
+    assert_eq!(ev.evaluate_in(&x, 0, None).also_scored, samples[1..3]);
+    let first = ev.evaluate_in(&x, 1, None);
     assert_eq!(first.also_scored, samples[3..5]);
     assert_eq!(first.total, (samples[0] + samples[3] + samples[4]) / 3.0);
     assert_ne!(samples[1], samples[3], "another generation, other draws");
@@ -2211,10 +2208,7 @@ fn random_perturbations_of_named_parameters_are_drawn_anew_each_generation() {
     let fixed = Evaluator::new(step_27(&[
         "also_scored_randomly=(spread: 0.01, samples: 2, seed: 5, only: [\"prosthesis.*\"])",
     ]));
-    assert_eq!(
-        fixed.evaluate_in_generation(&x, 3, None).also_scored,
-        samples[1..3]
-    );
+    assert_eq!(fixed.evaluate_in(&x, 3, None).also_scored, samples[1..3]);
 
     // A pattern that matches nothing is refused where the scenario writes it.
     let patch = "ScenarioPatch(\n    base: \"BASE\",\n    set: { \"also_scored_randomly\": (spread: 0.01, samples: 2, only: [\"phase1.nothing.*\"]) },\n)";

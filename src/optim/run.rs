@@ -344,7 +344,7 @@ fn generation(cp: &mut Checkpoint, ev: &Evaluator, pool: &rayon::ThreadPool, dir
     let scores: Vec<Score> = pool.install(|| {
         asked
             .par_iter()
-            .map(|(k, x)| ev.evaluate_in_generation(x, run_generation(cp, *k), cutoffs[*k]))
+            .map(|(k, x)| ev.evaluate_in(x, run_generation(cp, *k), cutoffs[*k]))
             .collect()
     });
     let rate = asked.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
