@@ -11,7 +11,7 @@ use sts_opt::evaluate::Evaluator;
 use sts_opt::model::load::load_model;
 use sts_opt::model::{JointFormulation, Model};
 use sts_opt::optim::run::{
-    Outcome, Reporter, create_run_dir, default_run_name, drive, initial_checkpoint,
+    Outcome, Reporter, create_run_dir, current_mean, default_run_name, drive, initial_checkpoint,
     read_checkpoint, read_checkpoint_of,
 };
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
@@ -125,8 +125,11 @@ enum Command {
         /// Output format.
         #[arg(long, default_value = "par", value_parser = ["par", "ron", "csv"])]
         format: String,
-        /// Values to write: the best individual, or its distribution mean.
-        #[arg(long = "use", default_value = "best", value_parser = ["best", "mean"])]
+        /// Values to write: the best individual (its value, the distribution mean and stds when
+        /// it was found), that mean (`mean`), or the search's distribution mean and stds as they
+        /// stand now (`final-mean`: the current round's member with the lowest best), a steadier
+        /// answer than the best when scores are noisy (`also_scored_randomly`'s `redrawn`).
+        #[arg(long = "use", default_value = "best", value_parser = ["best", "mean", "final-mean"])]
         use_: String,
         /// Output file (default: standard output).
         #[arg(long)]
@@ -947,18 +950,25 @@ fn run(cli: Cli) -> Result<()> {
             let s = load_scenario(&run_dir.join("scenario.ron"), &[])
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             let cp = read_checkpoint(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
-            let best = cp.best.with_context(|| {
+            let best = cp.best.as_ref().with_context(|| {
                 format!(
                     "{}: the run has no evaluated generation yet",
                     run_dir.display()
                 )
             })?;
-            let values = if use_ == "mean" {
-                best.mean.clone()
-            } else {
-                best.x.clone()
+            let par = match use_.as_str() {
+                "mean" => ParFile::new(&s.params, &best.mean, &best.mean, &best.std),
+                "final-mean" => {
+                    let (mean, std) = current_mean(&cp).with_context(|| {
+                        format!(
+                            "{}: the current round has no evaluated generation yet",
+                            run_dir.display()
+                        )
+                    })?;
+                    ParFile::new(&s.params, &mean, &mean, &std)
+                }
+                _ => ParFile::new(&s.params, &best.x, &best.mean, &best.std),
             };
-            let par = ParFile::new(&s.params, &values, &best.mean, &best.std);
             let text = match format.as_str() {
                 "par" => par.to_text(),
                 "ron" => ron::ser::to_string_pretty(&par, ron::ser::PrettyConfig::default())?,

@@ -287,6 +287,47 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
     )
     .unwrap();
     assert_eq!(score["total"], cp["best"]["score"]["total"]);
+
+    // `--use final-mean` writes the distribution mean of the member with the lowest best as
+    // the checkpoint holds it, not the best individual.
+    let out = sts_opt(&[
+        "export",
+        dir("straight").to_str().unwrap(),
+        "--format",
+        "csv",
+        "--use",
+        "final-mean",
+    ]);
+    assert_succeeded(&out);
+    let values: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    let members = cp["members"].as_array().unwrap();
+    let lowest = members
+        .iter()
+        .min_by(|a, b| {
+            a["best"]
+                .as_f64()
+                .unwrap()
+                .total_cmp(&b["best"].as_f64().unwrap())
+        })
+        .unwrap();
+    let mean: Vec<f64> = lowest["es"]["mean"][0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(values, mean);
+    let best: Vec<f64> = cp["best"]["x"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_ne!(values, best, "the mean is not the best individual");
     assert!(root.join("eval/trajectory.sto").exists());
 
     // eval takes overrides as run does: the same parameters over a shorter horizon.

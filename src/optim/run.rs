@@ -312,6 +312,18 @@ fn save(dir: &Path, s: &Scenario, cp: &Checkpoint, improved: bool) -> Result<(),
     write_atomic(&p, text.as_bytes()).map_err(io(&p))
 }
 
+/// The search as it stands: the distribution mean and stds (σ·√diag C) of the current round's
+/// member with the lowest best so far (the first of equals), or None before its first
+/// generation. Under noisy scores (`also_scored_randomly`'s `redrawn`) the mean is a steadier
+/// estimate than the best individual, which may owe its score to a mild draw.
+pub fn current_mean(cp: &Checkpoint) -> Option<(Vec<f64>, Vec<f64>)> {
+    cp.members
+        .iter()
+        .filter_map(|m| m.best.map(|b| (b, m)))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, m)| (m.es.mean.iter().copied().collect(), m.es.stds()))
+}
+
 /// The run-wide number (from 1) of the generation member `k` is about to evaluate: round r's
 /// generation g is r·generation_limit + g, so that it is the same however the run was resumed.
 fn run_generation(cp: &Checkpoint, k: usize) -> u64 {
