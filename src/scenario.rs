@@ -321,7 +321,8 @@ type Problem = (String, String);
 type AddParam<'a> =
     dyn FnMut(&mut ParameterSpace, String, ParamInit) -> Result<usize, Problem> + 'a;
 
-/// Random relative perturbations of the free parameters (`also_scored_randomly`).
+/// Random relative perturbations of the free parameters, or of those `only` names
+/// (`also_scored_randomly`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RandomPerturbations {
@@ -343,12 +344,8 @@ pub struct RandomPerturbations {
     /// for every candidate of the generation, so that they are ranked under equal conditions,
     /// and `robustness --seed` with that sample number reproduces it). Outside a run (`eval`,
     /// the starting point) the draws are those of generation 0, perturbations 1..=samples.
-    #[serde(default, skip_serializing_if = "is_false")]
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub redrawn: bool,
-}
-
-fn is_false(b: &bool) -> bool {
-    !*b
 }
 
 fn default_seed() -> u64 {
