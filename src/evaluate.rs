@@ -28,8 +28,9 @@ struct Case {
     /// (parameter index, factor) pairs applied to the candidate (none for another model);
     /// for a redrawn random perturbation, generation 0's.
     factors: Vec<(usize, f64)>,
-    /// For a random perturbation drawn anew each generation, its number k (1..=samples).
-    redrawn_sample: Option<u64>,
+    /// For an `also_scored_randomly` perturbation, its number k (1..=samples), by which it is
+    /// drawn anew each generation where the setting says `redrawn`.
+    random_sample: Option<u64>,
     /// What the case is, for messages: the model file or the perturbation.
     name: String,
 }
@@ -103,18 +104,13 @@ impl Evaluator {
             .map(|(i, path)| Case {
                 model: Some(i),
                 factors: Vec::new(),
-                redrawn_sample: None,
+                random_sample: None,
                 name: path.clone(),
             });
-        let redrawn = scenario
-            .spec
-            .also_scored_randomly
-            .as_ref()
-            .is_some_and(|r| r.redrawn);
         let perturbations = scenario.perturbations.iter().map(|p| Case {
             model: None,
             factors: p.factors.clone(),
-            redrawn_sample: p.random_sample.filter(|_| redrawn),
+            random_sample: p.random_sample,
             name: p.name.clone(),
         });
         let cases = models.chain(perturbations).collect();
@@ -208,11 +204,8 @@ impl Evaluator {
             }
             let settled = case.model.map_or(&self.template, |i| &self.also[i]);
             let drawn;
-            let factors = match (
-                case.redrawn_sample,
-                &self.scenario.spec.also_scored_randomly,
-            ) {
-                (Some(k), Some(r)) if generation > 0 => {
+            let factors = match (case.random_sample, &self.scenario.spec.also_scored_randomly) {
+                (Some(k), Some(r)) if r.redrawn && generation > 0 => {
                     drawn = crate::params::random_factors(
                         &self.scenario.random_selection,
                         r.seed,

@@ -520,7 +520,7 @@ fn robustness(
     }
     let (s, x, _) = scenario_and_values(input, scenario, overrides)?;
     p.selected = sts_opt::robustness::select(&s.params, only).map_err(|e| anyhow::anyhow!(e))?;
-    let interval = sts_opt::sim::steps_in(0.01, s.model.time_step);
+    let interval = sts_opt::sim::steps_in(sts_opt::report::FRAME_PERIOD, s.model.time_step);
     let duration = s.spec.objective.duration;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(s.spec.optimizer.threads)
@@ -813,7 +813,7 @@ fn optimise(
         && outcome == Outcome::Finished
     {
         let s = ev.scenario();
-        let interval = sts_opt::sim::steps_in(0.01, s.model.time_step);
+        let interval = sts_opt::sim::steps_in(sts_opt::report::FRAME_PERIOD, s.model.time_step);
         let (score, table) = ev.evaluate_recorded(&b.x, interval);
         let history = sts_opt::report::read_history(&dir.join("history.csv"))
             .map_err(|e| anyhow::anyhow!(e))?;
@@ -1155,8 +1155,7 @@ fn run(cli: Cli) -> Result<()> {
             };
             let title = format!("sts-opt report: {} ({})", s.spec.name, input.display());
             let model = sts_opt::evaluate::model_with_prosthesis(&s, &x);
-            // Frames at 100 Hz.
-            let interval = sts_opt::sim::steps_in(0.01, model.time_step);
+            let interval = sts_opt::sim::steps_in(sts_opt::report::FRAME_PERIOD, model.time_step);
             let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;

@@ -76,6 +76,10 @@ fn idx_all(n: usize) -> Vec<usize> {
 /// How long (s) the seat force must stay zero for the model to have left the seat.
 pub const SEAT_OFF_HOLD: f64 = 0.1;
 
+/// Time (s) between the recorded frames a report, a run's final report and a robustness check
+/// analyse: 100 Hz.
+pub const FRAME_PERIOD: f64 = 0.01;
+
 /// Analyses a trajectory of `model` (right = sound side, left = prosthetic side).
 pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
     let time = column(t, "time")?;
