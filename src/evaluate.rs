@@ -9,6 +9,7 @@ use crate::objective::{End, Measures, Score};
 use crate::output::{Table, record_row, trajectory_labels};
 use crate::scenario::{Combine, ProsthesisBinding, Scenario};
 use crate::sim::Simulation;
+use crate::stability::Divergence;
 
 /// Evaluates parameter vectors of one scenario; holds the settled template simulations.
 pub struct Evaluator {
@@ -269,6 +270,17 @@ impl Evaluator {
             Ok(m) => m,
             Err(e) => return failure(e.to_string(), 0.0),
         };
+        let mut divergence = match s
+            .spec
+            .objective
+            .divergence
+            .as_ref()
+            .map(|d| Divergence::new(d, &model))
+        {
+            None => None,
+            Some(Ok(d)) => Some(d),
+            Some(Err(e)) => return failure(e.to_string(), 0.0),
+        };
         let mut row = Vec::new();
         if let Some((table, _)) = recording.as_mut() {
             record_row(sim.state(), &mut row);
@@ -283,6 +295,9 @@ impl Evaluator {
                 return failure(e.to_string(), sim.state().time);
             }
             measures.update(&model, sim.state(), dt);
+            if let Some(d) = divergence.as_mut() {
+                d.after_step(k, &sim, &controller);
+            }
             let t = sim.state().time;
             if measures.fallen(sim.state(), settled.initial_com_height) {
                 end = End::Fell(format!(
@@ -311,7 +326,13 @@ impl Evaluator {
                 break;
             }
         }
+        let cut = matches!(end, End::Cut(_));
         let mut score = measures.finish(end);
+        if let Some(d) = divergence.filter(|_| !cut) {
+            let term = d.term();
+            score.total += term.weighted;
+            score.terms.push(term);
+        }
         score.friction_reversals = sim.friction_reversals();
         if !score.total.is_finite() {
             return failure(

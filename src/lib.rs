@@ -23,5 +23,6 @@ pub mod report;
 pub mod robustness;
 pub mod scenario;
 pub mod sim;
+pub mod stability;
 pub mod svg;
 pub mod sweep;

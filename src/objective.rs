@@ -271,6 +271,38 @@ pub struct ObjectiveSpec {
     /// however slowly. Graded where the fall term only counts the time lost.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub com_over_feet: Vec<ComOverFeetSpec>,
+    /// How fast a nudged twin of the simulation runs away from it (a stability term, not a
+    /// thesis term): a stand that is an attractor pulls the twin back, an unstable one tuned to
+    /// last the horizon lets the difference grow exponentially ([`crate::stability`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub divergence: Option<DivergenceSpec>,
+}
+
+/// The divergence term. At `nudge_time` the simulation is cloned into a twin whose actuator
+/// `actuator` gets `torque` Nm more for one time step; both then run in lockstep, and every
+/// [`crate::stability::SAMPLE_PERIOD`] s from `start_time` on the distance d (m) between their
+/// whole-body centres of mass is sampled. The value is the least-squares slope of ln d against
+/// time (1/s): the twin's growth rate, negative where the motion pulls a disturbed body back.
+/// Charged: `weight` × max(0, value − `max_rate`). Fewer than two samples (a candidate that
+/// ended first, which the fall term charges) give 0.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DivergenceSpec {
+    /// When the twin is made and nudged (s).
+    pub nudge_time: f64,
+    /// The DoF of the torque actuator nudged (`lumbar_extension`).
+    pub actuator: String,
+    /// The extra torque for that one step (Nm; not zero). Small enough to keep the twin in the
+    /// linear range: 1e-3 Nm for 0.125 ms moves the centre of mass by nanometres.
+    pub torque: f64,
+    /// Start of the window over which the growth rate is fitted (s; not before `nudge_time`);
+    /// it ends with the simulation.
+    pub start_time: f64,
+    /// Growth rate not charged (1/s).
+    #[serde(default)]
+    pub max_rate: f64,
+    /// Weight (per 1/s above `max_rate`).
+    pub weight: f64,
 }
 
 /// A centre-of-mass-over-feet term: per sample, e = the fore-aft (x) distance (m) of the

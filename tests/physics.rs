@@ -8,9 +8,11 @@ use sts_opt::controller::ConstantExcitation;
 use sts_opt::evaluate::Evaluator;
 use sts_opt::model::FrictionIntegration;
 use sts_opt::model::JointFormulation;
+use sts_opt::objective::DivergenceSpec;
 use sts_opt::params::ParFile;
 use sts_opt::scenario::load_scenario;
 use sts_opt::sim::Simulation;
+use sts_opt::stability::Divergence;
 
 #[test]
 fn free_body_falls_along_the_analytic_parabola() {
@@ -423,4 +425,72 @@ fn implicit_friction_reproduces_the_explicit_rise_within_two_millimetres() {
     // 0.3 mm: the implicit option buys stability at long steps, not accuracy at short ones).
     assert!(method.iter().all(|&d| d < 2e-3), "{method:?}");
     assert!(step_error.iter().all(|&d| d < 1e-3), "{step_error:?}");
+}
+
+fn divergence_spec(torque: f64) -> DivergenceSpec {
+    DivergenceSpec {
+        nudge_time: 0.05,
+        actuator: "lumbar_extension".to_string(),
+        torque,
+        start_time: 0.1,
+        max_rate: 0.0,
+        weight: 1.0,
+    }
+}
+
+/// A body held in the chair by the seat and PD trunk torques is stable: a twin of it nudged once
+/// by a tiny trunk torque falls back towards it (a negative growth rate, charged nothing), and
+/// the distance between the two scales with the nudge, so the twin is an exact clone running in
+/// the linear range and not a second simulation that differs by itself.
+#[test]
+fn a_nudged_twin_of_a_seated_body_returns_and_its_distance_scales_with_the_nudge() {
+    let m = model("tests/data/seated_hold.ron");
+    let run = |torque: f64| {
+        let mut sim = Simulation::new(m.clone());
+        let q0 = sim.state().q.clone();
+        let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
+        let mut twin = Divergence::new(&divergence_spec(torque), &m).unwrap();
+        while sim.state().time < 0.6 - 1e-9 {
+            sim.step(&mut c).unwrap();
+            twin.after_step(sim.steps(), &sim, &c);
+        }
+        (twin.rate().unwrap(), twin.distance().unwrap(), twin.term())
+    };
+    let (rate, small, term) = run(1e-3);
+    let (rate_large, large, _) = run(1e-2);
+    assert!(rate < -0.5, "the seated twin grows at {rate}/s");
+    assert_eq!((term.value, term.weighted), (rate, 0.0));
+    assert!(
+        (large / small - 10.0).abs() < 0.1,
+        "10× the nudge moves the twin {} × as far ({small} m, {large} m)",
+        large / small
+    );
+    assert!(
+        (rate_large - rate).abs() < 0.01,
+        "{rate} against {rate_large}"
+    );
+}
+
+#[test]
+fn a_divergence_spec_that_nudges_nothing_or_measures_before_the_nudge_is_refused() {
+    let m = model("tests/data/seated_hold.ron");
+    let refused = |spec: DivergenceSpec| match Divergence::<HoldController>::new(&spec, &m) {
+        Ok(_) => panic!("{spec:?} accepted"),
+        Err(e) => e.to_string(),
+    };
+    let e = refused(DivergenceSpec {
+        actuator: "pelvis_tilt".to_string(),
+        ..divergence_spec(1e-3)
+    });
+    assert!(e.contains("no torque actuator on DoF `pelvis_tilt`"), "{e}");
+    let e = refused(divergence_spec(0.0));
+    assert!(e.contains("torque 0 Nm nudges nothing"), "{e}");
+    let e = refused(DivergenceSpec {
+        start_time: 0.04,
+        ..divergence_spec(1e-3)
+    });
+    assert!(
+        e.contains("start_time 0.04 s must not be before nudge_time 0.05 s"),
+        "{e}"
+    );
 }

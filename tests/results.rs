@@ -98,6 +98,54 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score_and_meets_the_cr
     assert_ne!(half, c, "the half step re-simulated the same trajectory");
 }
 
+/// The committed stand is not an attractor: a twin nudged at 2 s by 1 mNm of lumbar torque for
+/// one step runs away from it at about 2 per second (the divergence term, weighted 0 here,
+/// which leaves the score bit for bit as it is), the same rate for a nudge 10 × smaller or of
+/// the other sign, as an exponential instability's growth is. README, "Robustness".
+#[test]
+fn a_nudged_twin_of_the_committed_stand_runs_away_at_about_two_per_second() {
+    let out_dir = common::Scratch::new("results-prosthesis-divergence");
+    let par = common::path("results/prosthesis/best.par");
+    let score_and_rate = |torque: Option<f64>| {
+        let spec = torque.map(|torque| {
+            format!(
+                "objective.divergence=Some((nudge_time: 2.0, actuator: \"lumbar_extension\", \
+                 torque: {torque}, start_time: 2.5, weight: 0))"
+            )
+        });
+        let mut extra = vec!["also_scored_on=[]"];
+        extra.extend(spec.as_deref());
+        let printed = eval(&par, None, &out_dir, &extra);
+        let number = |prefix: &str| {
+            let line = printed
+                .lines()
+                .find(|l| l.trim_start().starts_with(prefix))?;
+            line.trim_start()[prefix.len()..]
+                .split_whitespace()
+                .next()?
+                .parse::<f64>()
+                .ok()
+        };
+        (number("score").unwrap(), number("divergence"))
+    };
+    let (unmeasured, none) = score_and_rate(None);
+    assert_eq!(none, None, "a divergence term without the setting");
+    let (score, rate) = score_and_rate(Some(1e-3));
+    let rate = rate.unwrap();
+    assert_eq!(score, unmeasured, "the twin changed the score");
+    assert!(
+        (1.5..2.6).contains(&rate),
+        "the committed stand's twin grows at {rate}/s"
+    );
+    for torque in [1e-4, -1e-3] {
+        let other = score_and_rate(Some(torque)).1.unwrap();
+        assert!(
+            (other - rate).abs() < 0.01,
+            "{torque} Nm: {other}/s against {rate}/s"
+        );
+    }
+}
+
 /// Re-simulates a continuation step's best with its scenario, checks that the printed score is
 /// the last best of its history bit for bit, followed by `ending` (how long it simulated and
 /// why it stopped, as `eval` prints it), and returns the trajectory's columns by name.

@@ -52,6 +52,7 @@ pub fn model(rel: &str) -> Arc<Model> {
 }
 
 /// Every muscle at one excitation; actuators hold their DoF at a target with PD torques.
+#[derive(Clone)]
 pub struct HoldController {
     /// Muscle excitation.
     pub excitation: Vec<f64>,
