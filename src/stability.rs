@@ -78,7 +78,8 @@ pub struct Divergence<C> {
 
 impl<C: Controller + Clone> Divergence<C> {
     /// Resolves `spec` against `model` (whose time step sets the nudge's step, the first at the
-    /// earliest): the actuator must exist, the torque be finite and not zero, and the window start no sooner than the nudge.
+    /// earliest): the actuator must exist, the torque be finite and not zero, and the window
+    /// start no sooner than the nudge.
     pub fn new(spec: &DivergenceSpec, model: &Model) -> Result<Self, ObjectiveError> {
         let problem = |what: String| Err(ObjectiveError(format!("divergence: {what}")));
         let Some(actuator) = model
