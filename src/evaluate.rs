@@ -276,10 +276,10 @@ impl Evaluator {
             .divergence
             .as_ref()
             .map(|d| Divergence::new(d, &model))
+            .transpose()
         {
-            None => None,
-            Some(Ok(d)) => Some(d),
-            Some(Err(e)) => return failure(e.to_string(), 0.0),
+            Ok(d) => d,
+            Err(e) => return failure(e.to_string(), 0.0),
         };
         let mut row = Vec::new();
         if let Some((table, _)) = recording.as_mut() {

@@ -8,7 +8,11 @@
 mod common;
 
 use sts_opt::analysis::{CRITERIA_HORIZON, column, criteria, ground_load};
+use sts_opt::evaluate::Evaluator;
 use sts_opt::output::{Table, read_table};
+use sts_opt::params::ParFile;
+use sts_opt::scenario::load_scenario;
+use sts_opt::stability::TERM_NAME;
 
 /// The least value of a series (+∞ for none).
 fn least(v: &[f64]) -> f64 {
@@ -104,41 +108,35 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score_and_meets_the_cr
 /// the other sign, as an exponential instability's growth is. README, "Robustness".
 #[test]
 fn a_nudged_twin_of_the_committed_stand_runs_away_at_about_two_per_second() {
-    let out_dir = common::Scratch::new("results-prosthesis-divergence");
-    let par = common::path("results/prosthesis/best.par");
-    let score_and_rate = |torque: Option<f64>| {
-        let spec = torque.map(|torque| {
-            format!(
-                "objective.divergence=Some((nudge_time: 2.0, actuator: \"lumbar_extension\", \
-                 torque: {torque}, start_time: 2.5, weight: 0))"
-            )
-        });
-        let mut extra = vec!["also_scored_on=[]"];
-        extra.extend(spec.as_deref());
-        let printed = eval(&par, None, &out_dir, &extra);
-        let number = |prefix: &str| {
-            let line = printed
-                .lines()
-                .find(|l| l.trim_start().starts_with(prefix))?;
-            line.trim_start()[prefix.len()..]
-                .split_whitespace()
-                .next()?
-                .parse::<f64>()
-                .ok()
-        };
-        (number("score").unwrap(), number("divergence"))
+    let par = "results/prosthesis/best.par";
+    let text = std::fs::read_to_string(common::path(par)).unwrap();
+    let evaluate = |extra: Option<String>| {
+        let overrides: Vec<String> = std::iter::once("also_scored_on=[]".to_string())
+            .chain(extra)
+            .collect();
+        let s = load_scenario(&common::path("scenarios/prosthesis.ron"), &overrides).unwrap();
+        let (x, missing) = s.params.values_from(&ParFile::parse(&text, par).unwrap());
+        assert!(missing.is_empty(), "{missing:?}");
+        Evaluator::new(s).evaluate(&x)
     };
-    let (unmeasured, none) = score_and_rate(None);
-    assert_eq!(none, None, "a divergence term without the setting");
-    let (score, rate) = score_and_rate(Some(1e-3));
-    let rate = rate.unwrap();
-    assert_eq!(score, unmeasured, "the twin changed the score");
+    let rate_and_total = |torque: f64| {
+        let score = evaluate(Some(format!(
+            "objective.divergence=Some((nudge_time: 2.0, actuator: \"lumbar_extension\", \
+             torque: {torque}, start_time: 2.5, weight: 0))"
+        )));
+        let term = score.terms.iter().find(|t| t.name == TERM_NAME).unwrap();
+        (term.value, score.total)
+    };
+    let unmeasured = evaluate(None);
+    assert!(unmeasured.terms.iter().all(|t| t.name != TERM_NAME));
+    let (rate, total) = rate_and_total(1e-3);
+    assert_eq!(total, unmeasured.total, "the twin changed the score");
     assert!(
         (1.5..2.6).contains(&rate),
         "the committed stand's twin grows at {rate}/s"
     );
     for torque in [1e-4, -1e-3] {
-        let other = score_and_rate(Some(torque)).1.unwrap();
+        let other = rate_and_total(torque).0;
         assert!(
             (other - rate).abs() < 0.01,
             "{torque} Nm: {other}/s against {rate}/s"
