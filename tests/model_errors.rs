@@ -263,3 +263,22 @@ fn a_patch_changes_only_the_integration_settings_it_names() {
         "{e}"
     );
 }
+
+/// A patch can set the friction transition velocity (the creep of a contact under shear scales
+/// with it), and a value that is not positive is refused at the patch's line.
+#[test]
+fn a_patch_sets_the_friction_transition_velocity() {
+    let base = load_model(std::path::Path::new(BASELINE)).unwrap().model;
+    let p = patch_on_baseline("vt.ron", "friction_transition_velocity: 0.01");
+    let m = load_model(&p).unwrap().model;
+    assert_eq!(m.friction_transition_velocity, 0.01);
+    assert_ne!(base.friction_transition_velocity, 0.01);
+    assert_eq!(m.time_step, base.time_step);
+    let p = patch_on_baseline("vt_bad.ron", "friction_transition_velocity: -0.1");
+    let e = load_model(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("vt_bad.ron:2:")
+            && e.contains("`friction_transition_velocity` must be a positive number of m/s"),
+        "{e}"
+    );
+}

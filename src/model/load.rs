@@ -222,6 +222,9 @@ struct Draft {
     pose: HashMap<String, Origin>,
     /// Where the integration settings were last set (the base or a patch that changed them).
     integration: Origin,
+    /// Where the friction transition velocity was last set: the base's `environment`, or the top
+    /// of a patch that changed it (both hold it as a field of that name).
+    environment: Origin,
     top: Origin,
 }
 
@@ -427,6 +430,7 @@ fn draft_from_spec(spec: ModelSpec, file: usize, sources: &Sources) -> Draft {
         actuators,
         pose,
         integration: sources.field(top, "integration"),
+        environment: sources.field(top, "environment"),
         top,
     }
 }
@@ -704,6 +708,10 @@ fn apply_patch(
     int.substeps = new.substeps.unwrap_or(int.substeps);
     int.joints = new.joints.unwrap_or(int.joints);
     int.friction = new.friction.unwrap_or(int.friction);
+    if let Some(v_t) = patch.friction_transition_velocity {
+        d.spec.environment.friction_transition_velocity = v_t;
+        d.environment = top;
+    }
 }
 
 /// Loads, patches, mirrors, validates and resolves a model file.
@@ -1209,7 +1217,7 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         }
     });
     c.positive(
-        env_at,
+        d.environment,
         "friction_transition_velocity",
         "environment",
         s.environment.friction_transition_velocity,

@@ -455,6 +455,10 @@ pub struct ModelPatch {
     /// Integration settings to override (a time-step check of a result without copying models).
     #[serde(default)]
     pub integration: IntegrationUpdate,
+    /// New Hollars friction transition velocity v_t in m/s (`environment`'s setting): a contact
+    /// under steady shear creeps at a speed proportional to v_t.
+    #[serde(default)]
+    pub friction_transition_velocity: Option<f64>,
 }
 
 /// Changed integration settings; unset fields keep the base value.
