@@ -237,6 +237,10 @@ pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFi
 /// Pelvis height (m) that counts as standing: the baseline criterion "pelvis at 0.88 m by 1.5 s".
 pub const STANDING_PELVIS_HEIGHT: f64 = 0.88;
 
+/// Time (s) between the recorded frames a report, a run's final report, a robustness check and a
+/// balance check analyse: 100 Hz.
+pub const FRAME_PERIOD: f64 = 0.01;
+
 /// How long and how well a rise stands, read from a trajectory (right = intact side): the
 /// numbers that tell a balance from a slow fall, printed by `eval`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

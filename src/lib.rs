@@ -6,6 +6,7 @@
 //! produced; [`inspect`] and [`bench`](mod@bench) are read-only views for the command line.
 
 pub mod analysis;
+pub mod balance;
 pub mod bench;
 pub mod contact;
 pub mod controller;

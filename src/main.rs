@@ -245,6 +245,8 @@ enum Command {
     /// Write report.md, analysis.json and SVG plots (joint angles on normalised time, contact
     /// forces, activations, muscle forces, knee moment–angle with its fit, optimisation history)
     /// for a run folder's best.par or a .par file; every number is computed from the trajectory.
+    /// The balance section continues the motion past the scenario's horizon and measures how a
+    /// tiny nudge grows: whether the stand holds or is a slow fall timed to the horizon.
     Report {
         /// A run folder or a .par file.
         input: PathBuf,
@@ -257,6 +259,10 @@ enum Command {
         /// A baseline report's analysis.json: adds the compensation table (this model against it).
         #[arg(long)]
         baseline: Option<PathBuf>,
+        /// Continue the motion to this time (s) for the balance section (default: twice the
+        /// scenario's horizon; 0: no balance section).
+        #[arg(long)]
+        until: Option<f64>,
         /// Overrides of scenario settings, as for `eval`.
         overrides: Vec<String>,
     },
@@ -520,7 +526,7 @@ fn robustness(
     }
     let (s, x, _) = scenario_and_values(input, scenario, overrides)?;
     p.selected = sts_opt::robustness::select(&s.params, only).map_err(|e| anyhow::anyhow!(e))?;
-    let interval = sts_opt::sim::steps_in(sts_opt::report::FRAME_PERIOD, s.model.time_step);
+    let interval = sts_opt::sim::steps_in(sts_opt::analysis::FRAME_PERIOD, s.model.time_step);
     let duration = s.spec.objective.duration;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(s.spec.optimizer.threads)
@@ -813,14 +819,23 @@ fn optimise(
         && outcome == Outcome::Finished
     {
         let s = ev.scenario();
-        let interval = sts_opt::sim::steps_in(sts_opt::report::FRAME_PERIOD, s.model.time_step);
+        let interval = sts_opt::sim::steps_in(sts_opt::analysis::FRAME_PERIOD, s.model.time_step);
         let (score, table) = ev.evaluate_recorded(&b.x, interval);
         let history = sts_opt::report::read_history(&dir.join("history.csv"))
             .map_err(|e| anyhow::anyhow!(e))?;
         let out = dir.join("report");
         let title = format!("sts-opt report: {} ({})", s.spec.name, dir.display());
         let model = sts_opt::evaluate::model_with_prosthesis(s, &b.x);
-        sts_opt::report::write_report(&out, &model, &table, Some(&score), &history, &title, None)
+        let balance = sts_opt::balance::check_balance(s, &b.x, 2.0 * s.spec.objective.duration);
+        if let Err(e) = &balance {
+            eprintln!("the report has no balance section: {e}");
+        }
+        let extras = sts_opt::report::Extras {
+            title: &title,
+            baseline: None,
+            balance: balance.as_ref().ok(),
+        };
+        sts_opt::report::write_report(&out, &model, &table, Some(&score), &history, &extras)
             .map_err(|e| anyhow::anyhow!(e))?;
         if !json {
             println!("report: {}", out.join("report.md").display());
@@ -1127,6 +1142,7 @@ fn run(cli: Cli) -> Result<()> {
             scenario,
             out,
             baseline,
+            until,
             overrides,
         } => {
             let baseline: Option<sts_opt::report::Analysis> = match baseline {
@@ -1155,7 +1171,16 @@ fn run(cli: Cli) -> Result<()> {
             };
             let title = format!("sts-opt report: {} ({})", s.spec.name, input.display());
             let model = sts_opt::evaluate::model_with_prosthesis(&s, &x);
-            let interval = sts_opt::sim::steps_in(sts_opt::report::FRAME_PERIOD, model.time_step);
+            let interval = sts_opt::sim::steps_in(sts_opt::analysis::FRAME_PERIOD, model.time_step);
+            let until = until.unwrap_or(2.0 * s.spec.objective.duration);
+            let balance = if until == 0.0 {
+                None
+            } else {
+                Some(
+                    sts_opt::balance::check_balance(&s, &x, until)
+                        .map_err(|e| anyhow::anyhow!(e))?,
+                )
+            };
             let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
@@ -1164,14 +1189,18 @@ fn run(cli: Cli) -> Result<()> {
                 sto_string(&table, &model.name, false).as_bytes(),
             )?;
             write_atomic(&out.join("trajectory.csv"), csv_string(&table).as_bytes())?;
+            let extras = sts_opt::report::Extras {
+                title: &title,
+                baseline: baseline.as_ref(),
+                balance: balance.as_ref(),
+            };
             let a = sts_opt::report::write_report(
                 &out,
                 &model,
                 &table,
                 Some(&score),
                 &history,
-                &title,
-                baseline.as_ref(),
+                &extras,
             )
             .map_err(|e| anyhow::anyhow!(e))?;
             println!(

@@ -295,9 +295,13 @@ pub struct DivergenceSpec {
     /// The extra torque for that one step (Nm; not zero). Small enough to keep the twin in the
     /// linear range: 1e-3 Nm for 0.125 ms moves the centre of mass by nanometres.
     pub torque: f64,
-    /// Start of the window over which the growth rate is fitted (s; not before `nudge_time`);
-    /// it ends with the simulation.
+    /// Start of the window over which the growth rate is fitted (s; not before `nudge_time`).
     pub start_time: f64,
+    /// End of that window (s; after `start_time`): the twin is dropped there. None: the window
+    /// ends with the simulation. A balance check that continues a motion past its horizon fits
+    /// the rate up to the horizon, before a fall can saturate the distance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_time: Option<f64>,
     /// Growth rate not charged (1/s).
     #[serde(default)]
     pub max_rate: f64,

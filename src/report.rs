@@ -3,6 +3,7 @@
 //! measurements, plus SVG plots. Reads trajectories and run files; never runs the optimiser.
 
 use crate::analysis::*;
+use crate::balance::BalanceCheck;
 use crate::model::{DofKind, Model};
 use crate::objective::Score;
 use crate::optim::run::HistoryRow;
@@ -75,10 +76,6 @@ fn idx_all(n: usize) -> Vec<usize> {
 
 /// How long (s) the seat force must stay zero for the model to have left the seat.
 pub const SEAT_OFF_HOLD: f64 = 0.1;
-
-/// Time (s) between the recorded frames a report, a run's final report and a robustness check
-/// analyse: 100 Hz.
-pub const FRAME_PERIOD: f64 = 0.01;
 
 /// Analyses a trajectory of `model` (right = sound side, left = prosthetic side).
 pub fn analyse(model: &Model, t: &Table) -> Result<(Analysis, Table), String> {
@@ -204,6 +201,17 @@ fn opt(v: Option<f64>, unit: &str) -> String {
     v.map_or("not reached".to_string(), |v| format!("{v:.3} {unit}"))
 }
 
+/// What a report adds to the analysis of its own trajectory.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Extras<'a> {
+    /// The report's heading.
+    pub title: &'a str,
+    /// The baseline result's analysis: adds the compensation section.
+    pub baseline: Option<&'a Analysis>,
+    /// A balance check of the same parameters: adds the balance section.
+    pub balance: Option<&'a BalanceCheck>,
+}
+
 /// Writes `report.md`, `analysis.json` and the SVG plots into `dir`.
 pub fn write_report(
     dir: &Path,
@@ -211,8 +219,7 @@ pub fn write_report(
     t: &Table,
     score: Option<&Score>,
     history: &[HistoryRow],
-    title: &str,
-    baseline: Option<&Analysis>,
+    extras: &Extras,
 ) -> Result<Analysis, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let (a, moments) = analyse(model, t)?;
@@ -423,8 +430,11 @@ pub fn write_report(
     if !history.is_empty() {
         write("history.svg", grid(&[hist], 1))?;
     }
-    let mut md = markdown(model, &a, score, history, title);
-    if let Some(b) = baseline {
+    let mut md = markdown(model, &a, score, history, extras.title);
+    if let Some(b) = extras.balance {
+        md.push_str(&balance_section(b));
+    }
+    if let Some(b) = extras.baseline {
         md.push_str(&compensation(&a, b));
     }
     write_atomic(&dir.join("report.md"), md.as_bytes()).map_err(|e| e.to_string())?;
@@ -436,6 +446,74 @@ pub fn write_report(
     )
     .map_err(|e| e.to_string())?;
     Ok(a)
+}
+
+/// The balance section: how long the continued motion stands, where its centre of mass went
+/// and how fast a nudge grows.
+pub fn balance_section(b: &BalanceCheck) -> String {
+    let mut s = String::from("\n## Balance\n\n");
+    let _ = write!(
+        s,
+        "The same parameters simulated on to {:.1} s (the horizon is {:.1} s) with the \
+         scenario's fall and give-up rules (`report --until`)",
+        b.until, b.horizon
+    );
+    match &b.nudge {
+        Some(n) => {
+            let _ = writeln!(
+                s,
+                ", and beside them a twin given {} Nm more `{}` torque for one step at {:.3} s; \
+                 the growth rate of the distance between the two centres of mass is fitted over \
+                 {:.3}–{:.3} s (negative: the nudge dies out, the motion is an attractor).\n",
+                n.torque,
+                n.actuator,
+                n.nudge_time,
+                n.start_time,
+                n.end_time.unwrap_or(b.horizon)
+            );
+        }
+        None => {
+            let _ = writeln!(s, " (no nudge: no torque actuator, or no time for one).\n");
+        }
+    }
+    let _ = writeln!(s, "| quantity | value |\n|---|---|");
+    let rate = match (b.rate, b.time_constant()) {
+        (Some(r), Some(tau)) if r > 0.0 => {
+            format!("{r:.3} /s: unstable, a deviation grows e-fold in {tau:.2} s")
+        }
+        (Some(r), Some(tau)) => {
+            format!("{r:.3} /s: stable, a deviation decays e-fold in {tau:.2} s")
+        }
+        (Some(r), None) => format!("{r:.3} /s"),
+        (None, _) => "—".into(),
+    };
+    let _ = writeln!(s, "| growth rate of a nudge | {rate} |");
+    let standing = match b.stand.standing {
+        Some((_, to)) if b.holds() => format!("to the end ({to:.3} s)"),
+        Some((_, to)) => format!("until {to:.3} s, then down"),
+        None => "never".into(),
+    };
+    let _ = writeln!(
+        s,
+        "| standing (pelvis ≥ {} m) | {standing} |",
+        b.stand.height
+    );
+    let _ = writeln!(
+        s,
+        "| simulation | {:.3} s{} |",
+        b.simulated,
+        b.stopped
+            .as_ref()
+            .map_or(String::new(), |r| format!(" ({r})"))
+    );
+    let [x, z] = b.com_over_feet_at_end;
+    let _ = writeln!(
+        s,
+        "| centre of mass over the feet's midpoint at the end | {x:.3} m fore-aft, {z:.3} m \
+         sideways: {} |",
+        if b.holds() { "drifted" } else { "went" }.to_string() + " " + b.direction()
+    );
+    s
 }
 
 /// Optimisation cost from the history: (evaluations, wall seconds).

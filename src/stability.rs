@@ -69,6 +69,10 @@ pub struct Divergence<C> {
     actuator: usize,
     /// The nominal step count at which the twin is cloned.
     nudge_step: u64,
+    /// The last nominal step of the fit window (`u64::MAX` without an end), counted as the
+    /// evaluator counts a horizon's steps so that a window ending at a horizon samples the same
+    /// steps whether or not the simulation goes on.
+    end_step: u64,
     sample_every: u64,
     twin: Option<(Simulation, C)>,
     fit: SlopeFit,
@@ -101,11 +105,23 @@ impl<C: Controller + Clone> Divergence<C> {
                 spec.start_time, spec.nudge_time
             ));
         }
+        if let Some(end) = spec
+            .end_time
+            .filter(|&end| end.is_nan() || end <= spec.start_time)
+        {
+            return problem(format!(
+                "end_time {end} s must be after start_time {} s",
+                spec.start_time
+            ));
+        }
         let dt = model.time_step;
         Ok(Self {
             spec: spec.clone(),
             actuator,
             nudge_step: ((spec.nudge_time / dt).round() as u64).max(1),
+            end_step: spec
+                .end_time
+                .map_or(u64::MAX, |end| (end / dt).round() as u64),
             sample_every: steps_in(SAMPLE_PERIOD, dt),
             twin: None,
             fit: SlopeFit::default(),
@@ -116,11 +132,15 @@ impl<C: Controller + Clone> Divergence<C> {
     /// Called after the nominal simulation's step number `step` (1-based, as
     /// [`Simulation::steps`]) with its controller: makes the twin at the nudge step, then
     /// advances it by one step (nudged on its first) and samples the distance. A twin whose
-    /// simulation fails is dropped; the fit keeps what it sampled.
+    /// simulation fails, or that passes the window's end, is dropped; the fit keeps what it
+    /// sampled.
     pub fn after_step(&mut self, step: u64, nominal: &Simulation, controller: &C) {
         if step == self.nudge_step {
             self.twin = Some((nominal.clone(), controller.clone()));
             return;
+        }
+        if step > self.end_step {
+            self.twin = None;
         }
         let Some((sim, twin_controller)) = self.twin.as_mut() else {
             return;

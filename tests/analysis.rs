@@ -4,8 +4,17 @@
 mod common;
 
 use sts_opt::analysis::*;
+use sts_opt::balance::BalanceCheck;
+use sts_opt::objective::DivergenceSpec;
 use sts_opt::output::{Table, read_table};
-use sts_opt::report::{PLOTS, analyse, normalised_time, write_report};
+use sts_opt::report::{Extras, PLOTS, analyse, balance_section, normalised_time, write_report};
+
+fn extras(title: &str) -> Extras<'_> {
+    Extras {
+        title,
+        ..Extras::default()
+    }
+}
 
 fn times(n: usize, dt: f64) -> Vec<f64> {
     (0..n).map(|i| i as f64 * dt).collect()
@@ -137,7 +146,7 @@ fn report_on_a_committed_trajectory_writes_every_plot_and_the_right_numbers() {
             evals_per_s: 10.0,
         })
         .collect();
-    let a = write_report(&dir, &m, &t, None, &history, "test", None).unwrap();
+    let a = write_report(&dir, &m, &t, None, &history, &extras("test")).unwrap();
     for p in PLOTS {
         let svg = std::fs::read_to_string(dir.join(p)).unwrap();
         assert!(svg.starts_with("<svg") && svg.contains("<path"), "{p}");
@@ -477,7 +486,7 @@ fn a_report_scored_on_several_models_says_whose_terms_it_lists() {
         also_scored: vec![2.25],
     };
     let dir = common::Scratch::new("report-also");
-    write_report(&dir, &m, &t, Some(&score), &[], "test", None).unwrap();
+    write_report(&dir, &m, &t, Some(&score), &[], &extras("test")).unwrap();
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(md.contains("total 2.250000"), "{md}");
     assert!(
@@ -495,7 +504,7 @@ fn a_report_scored_on_several_models_says_whose_terms_it_lists() {
         also_scored: Vec::new(),
         ..score
     };
-    write_report(&dir, &m, &t, Some(&single), &[], "test", None).unwrap();
+    write_report(&dir, &m, &t, Some(&single), &[], &extras("test")).unwrap();
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(!md.contains("also_scored_on"), "{md}");
 }
@@ -649,4 +658,88 @@ fn robustness_perturbs_the_selected_parameters_by_seeded_normal_deviations() {
         assert!(p(bad.clone(), 1).problem().is_some(), "{bad:?}");
     }
     assert!(p(vec![0.001], 0).problem().unwrap().contains("at least 1"));
+}
+
+fn balance_check(
+    rate: Option<f64>,
+    standing_to: f64,
+    stopped: Option<&str>,
+    com: [f64; 2],
+) -> BalanceCheck {
+    BalanceCheck {
+        horizon: 5.5,
+        until: 11.0,
+        nudge: Some(DivergenceSpec {
+            nudge_time: 2.0,
+            actuator: "lumbar_extension".into(),
+            torque: 1e-3,
+            start_time: 2.5,
+            end_time: Some(5.5),
+            max_rate: 0.0,
+            weight: 0.0,
+        }),
+        rate,
+        simulated: if stopped.is_some() {
+            standing_to + 0.3
+        } else {
+            11.0
+        },
+        stopped: stopped.map(String::from),
+        stand: StandMeasures {
+            height: STANDING_PELVIS_HEIGHT,
+            standing: Some((1.5, standing_to)),
+            standing_at_end: stopped.is_none(),
+            intact_share: Some(0.8),
+            com_ahead_of_intact_heel: None,
+            final_pelvis_tilt_list: (0.0, 0.0),
+        },
+        com_over_feet_at_end: com,
+        prosthesis: true,
+    }
+}
+
+/// The balance section says which way a stand that ends after the horizon went, how fast a
+/// nudge grows, and calls a negative rate stable.
+#[test]
+fn the_balance_section_reads_the_check() {
+    let fell = balance_check(
+        Some(2.05),
+        5.61,
+        Some("given up at t = 5.945 s (pelvis still below the give-up height)"),
+        [0.01, -0.098],
+    );
+    assert!(!fell.holds());
+    assert_eq!(fell.direction(), "to the left (prosthetic) side");
+    let s = balance_section(&fell);
+    assert!(
+        s.contains("simulated on to 11.0 s (the horizon is 5.5 s)"),
+        "{s}"
+    );
+    assert!(
+        s.contains("0.001 Nm more `lumbar_extension` torque for one step at 2.000 s"),
+        "{s}"
+    );
+    assert!(s.contains("fitted over 2.500–5.500 s"), "{s}");
+    assert!(
+        s.contains("| 2.050 /s: unstable, a deviation grows e-fold in 0.49 s |"),
+        "{s}"
+    );
+    assert!(s.contains("| until 5.610 s, then down |"), "{s}");
+    assert!(s.contains("5.910 s (given up at t = 5.945 s"), "{s}");
+    assert!(s.contains("went to the left (prosthetic) side"), "{s}");
+    let held = balance_check(Some(-0.8), 11.0, None, [0.03, 0.01]);
+    assert!(held.holds());
+    assert_eq!(held.direction(), "forward");
+    let s = balance_section(&held);
+    assert!(
+        s.contains("| -0.800 /s: stable, a deviation decays e-fold in 1.25 s |"),
+        "{s}"
+    );
+    assert!(s.contains("| to the end (11.000 s) |"), "{s}");
+    assert!(s.contains("drifted forward"), "{s}");
+    let symmetric = BalanceCheck {
+        prosthesis: false,
+        ..fell
+    };
+    assert_eq!(symmetric.direction(), "to the left");
 }

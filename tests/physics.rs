@@ -433,6 +433,7 @@ fn divergence_spec(torque: f64) -> DivergenceSpec {
         actuator: "lumbar_extension".to_string(),
         torque,
         start_time: 0.1,
+        end_time: None,
         max_rate: 0.0,
         weight: 1.0,
     }
@@ -493,4 +494,39 @@ fn a_divergence_spec_that_nudges_nothing_or_measures_before_the_nudge_is_refused
         e.contains("start_time 0.04 s must not be before nudge_time 0.05 s"),
         "{e}"
     );
+    let e = refused(DivergenceSpec {
+        end_time: Some(0.1),
+        ..divergence_spec(1e-3)
+    });
+    assert!(
+        e.contains("end_time 0.1 s must be after start_time 0.1 s"),
+        "{e}"
+    );
+}
+
+/// A fit window with an end gives, in a simulation that goes on past it, exactly the rate of a
+/// simulation that stops there: a balance check can continue a motion past its horizon and still
+/// fit the rate over the horizon.
+#[test]
+fn a_divergence_window_that_ends_fits_what_a_simulation_ending_there_fits() {
+    let m = model("tests/data/seated_hold.ron");
+    let run = |duration: f64, end_time: Option<f64>| {
+        let mut sim = Simulation::new(m.clone());
+        let q0 = sim.state().q.clone();
+        let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
+        let spec = DivergenceSpec {
+            end_time,
+            ..divergence_spec(1e-3)
+        };
+        let mut twin = Divergence::new(&spec, &m).unwrap();
+        let steps = (duration / m.time_step).round() as u64;
+        for _ in 0..steps {
+            sim.step(&mut c).unwrap();
+            twin.after_step(sim.steps(), &sim, &c);
+        }
+        twin.rate().unwrap()
+    };
+    let stopped = run(0.4, None);
+    assert_eq!(run(0.6, Some(0.4)).to_bits(), stopped.to_bits());
+    assert_ne!(run(0.6, None).to_bits(), stopped.to_bits());
 }

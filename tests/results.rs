@@ -8,6 +8,7 @@
 mod common;
 
 use sts_opt::analysis::{CRITERIA_HORIZON, column, criteria, ground_load};
+use sts_opt::balance::check_balance;
 use sts_opt::evaluate::Evaluator;
 use sts_opt::output::{Table, read_table};
 use sts_opt::params::ParFile;
@@ -142,6 +143,50 @@ fn a_nudged_twin_of_the_committed_stand_runs_away_at_about_two_per_second() {
             "{torque} Nm: {other}/s against {rate}/s"
         );
     }
+}
+
+/// The committed stand is a slow fall timed to its horizon: continued past 5.5 s it goes down to
+/// the prosthetic side within half a second (README, "Robustness"). The balance check's rate,
+/// fitted up to the horizon while the motion goes on, is bit for bit the divergence term of an
+/// evaluation that ends there with the same nudge (the check's default: 1 mNm of lumbar torque
+/// 0.5 s after the task's start, fitted from 0.5 s later).
+#[test]
+fn the_balance_check_finds_the_committed_stand_falling_to_the_prosthetic_side_after_its_horizon() {
+    let par = "results/prosthesis/best.par";
+    let text = std::fs::read_to_string(common::path(par)).unwrap();
+    let load = |overrides: &[&str]| {
+        let overrides: Vec<String> = overrides.iter().map(|o| o.to_string()).collect();
+        let s = load_scenario(&common::path("scenarios/prosthesis.ron"), &overrides).unwrap();
+        let (x, missing) = s.params.values_from(&ParFile::parse(&text, par).unwrap());
+        assert!(missing.is_empty(), "{missing:?}");
+        (s, x)
+    };
+    let (s, x) = load(&[]);
+    let check = check_balance(&s, &x, 11.0).unwrap();
+    let (measured, x) = load(&[
+        "also_scored_on=[]",
+        "objective.divergence=Some((nudge_time: 2.0, actuator: \"lumbar_extension\", \
+         torque: 0.001, start_time: 2.5, weight: 0))",
+    ]);
+    let score = Evaluator::new(measured).evaluate(&x);
+    let term = score.terms.iter().find(|t| t.name == TERM_NAME).unwrap();
+    assert_eq!(check.rate.map(f64::to_bits), Some(term.value.to_bits()));
+    let nudge = check.nudge.as_ref().unwrap();
+    assert_eq!(
+        (nudge.nudge_time, nudge.start_time, nudge.end_time),
+        (2.0, 2.5, Some(5.5))
+    );
+    assert!(!check.holds(), "{check:?}");
+    let (_, last_standing) = check.stand.standing.unwrap();
+    assert!(
+        (5.5..6.0).contains(&last_standing),
+        "standing until {last_standing} s"
+    );
+    assert_eq!(
+        check.direction(),
+        "to the left (prosthetic) side",
+        "{check:?}"
+    );
 }
 
 /// Re-simulates a continuation step's best with its scenario, checks that the printed score is
