@@ -282,3 +282,14 @@ fn a_patch_sets_the_friction_transition_velocity() {
         "{e}"
     );
 }
+
+/// A patch that names itself as its base is refused at its `base` field instead of recursing.
+#[test]
+fn a_patch_that_is_its_own_base_is_refused() {
+    let p = write("loop.ron", "ModelPatch(base: \"loop.ron\", name: \"x\")\n");
+    let e = load_model(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("loop.ron:1:") && e.contains("patch chain deeper than 32 files"),
+        "{e}"
+    );
+}

@@ -501,6 +501,10 @@ fn expand_mirrors(d: &mut Draft, sources: &Sources, errors: &mut Vec<Diagnostic>
     d.contacts = co;
 }
 
+/// How many patches deep a model file may be: the continuation's models are chains of a dozen
+/// patches (a test variant of one adds more); deeper is taken for a patch that names itself.
+pub const MAX_PATCH_DEPTH: usize = 32;
+
 fn load_draft(path: &Path, sources: &mut Sources, depth: usize) -> Result<Draft, Vec<Diagnostic>> {
     let (file, idx) = parse_file(path, sources)?;
     let mut errors = Vec::new();
@@ -519,15 +523,15 @@ fn load_draft(path: &Path, sources: &mut Sources, depth: usize) -> Result<Draft,
                 file: idx,
                 offset: 0,
             };
-            if depth > 8 {
-                return Err(vec![
-                    sources.diagnostic(
-                        Severity::Error,
-                        sources.field(top, "base"),
-                        "patch chain deeper than 8 files (does a patch name itself as its base?)"
-                            .into(),
+            if depth > MAX_PATCH_DEPTH {
+                return Err(vec![sources.diagnostic(
+                    Severity::Error,
+                    sources.field(top, "base"),
+                    format!(
+                        "patch chain deeper than {MAX_PATCH_DEPTH} files (does a patch name \
+                         itself as its base?)"
                     ),
-                ]);
+                )]);
             }
             let base_path = path.parent().unwrap_or(Path::new(".")).join(&patch.base);
             let mut draft = load_draft(&base_path, sources, depth + 1).map_err(|mut e| {
