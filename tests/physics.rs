@@ -530,3 +530,87 @@ fn a_divergence_window_that_ends_fits_what_a_simulation_ending_there_fits() {
     assert_eq!(run(0.6, Some(0.4)).to_bits(), stopped.to_bits());
     assert_ne!(run(0.6, None).to_bits(), stopped.to_bits());
 }
+
+/// How a body servoed in a standing pose fares over `duration` s: the largest forward or
+/// sideways excursion of its centre of mass from the start (m) and the growth rate of a twin
+/// nudged at 0.5 s, fitted from 1.0 s (None when the motion ended first).
+fn servoed_stand(
+    file: &str,
+    kp: f64,
+    prosthesis: Option<[f64; 4]>,
+    duration: f64,
+) -> (f64, Option<f64>) {
+    let m = model(file);
+    let mut sim = Simulation::new(m.clone());
+    let q0 = sim.state().q.clone();
+    if let Some([knee_k, knee_c, ankle_k, ankle_c]) = prosthesis {
+        let per_rad = 180.0 / std::f64::consts::PI;
+        for p in 0..m.passive_joints.len() {
+            let dof = m.passive_joints[p].dof;
+            let (k, c) = if m.dofs[dof].name.starts_with("knee") {
+                (knee_k, knee_c)
+            } else {
+                (ankle_k, ankle_c)
+            };
+            sim.set_passive_joint(p, k * per_rad, c * per_rad, q0[dof]);
+        }
+    }
+    let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
+    (c.kp, c.kd) = (kp, 10.0);
+    let spec = DivergenceSpec {
+        nudge_time: 0.5,
+        start_time: 1.0,
+        ..divergence_spec(1e-3)
+    };
+    let mut twin = Divergence::new(&spec, &m).unwrap();
+    let com0 = sim.state().com;
+    let mut excursion: f64 = 0.0;
+    let steps = (duration / m.time_step).round() as u64;
+    for _ in 0..steps {
+        if sim.step(&mut c).is_err() {
+            break;
+        }
+        twin.after_step(sim.steps(), &sim, &c);
+        let d = sim.state().com - com0;
+        excursion = excursion.max(d.x.abs()).max(d.z.abs());
+    }
+    (excursion, twin.rate())
+}
+
+/// The contact model lets a stiff body stand still: the prosthesis model's upright start, every
+/// joint (the prosthetic knee and ankle included) servoed to its pose at 3000 Nm/rad with every
+/// muscle at its minimum, keeps its centre of mass within 5 cm for 4 s (it sways 2.4 cm) and a
+/// nudge does not grow (−0.25/s). At 1000 Nm/rad it falls (1.4 m). With the biological joints servoed the same way
+/// and the prosthesis left to its springs, it stands only with a nearly rigid prosthesis: at the
+/// committed result's knee and ankle (0.035 and 0.78 Nm/deg) it falls within 2 s, at 20 and
+/// 40 Nm/deg it stands (2.8 cm, −0.54/s). So a stand as unstable as the searched ones (about 2/s) is not forced
+/// by the contacts; and a soft passive prosthesis is what the muscles must make up for.
+#[test]
+fn a_stiffly_servoed_body_stands_still_on_the_prosthesis_model_only_with_a_stiff_prosthesis() {
+    let (excursion, rate) = servoed_stand("tests/data/standing_hold.ron", 3000.0, None, 4.0);
+    let rate = rate.unwrap();
+    assert!(excursion < 0.05, "servoed stand moved {excursion} m");
+    assert!(rate < 0.2, "servoed stand's twin grows at {rate}/s");
+    let (excursion, _) = servoed_stand("tests/data/standing_hold.ron", 1000.0, None, 3.0);
+    assert!(
+        excursion > 0.2,
+        "a softer servo held the stand ({excursion} m)"
+    );
+    let committed = [0.035, 0.0922, 0.784, 0.0101];
+    let residual = "tests/data/standing_hold_residual.ron";
+    let (excursion, _) = servoed_stand(residual, 3000.0, Some(committed), 3.0);
+    assert!(
+        excursion > 0.2,
+        "the committed prosthesis held ({excursion} m)"
+    );
+    let (excursion, rate) = servoed_stand(residual, 3000.0, Some([20.0, 0.0246, 40.0, 0.135]), 4.0);
+    let rate = rate.unwrap();
+    assert!(
+        excursion < 0.05,
+        "a nearly rigid prosthesis moved {excursion} m"
+    );
+    assert!(
+        rate < 0.2,
+        "with a nearly rigid prosthesis the twin grows at {rate}/s"
+    );
+}
