@@ -12,7 +12,7 @@
 use crate::analysis::{
     FRAME_PERIOD, STANDING_PELVIS_HEIGHT, StandMeasures, column, stand_measures,
 };
-use crate::evaluate::{Evaluator, model_with_prosthesis};
+use crate::evaluate::Evaluator;
 use crate::objective::DivergenceSpec;
 use crate::scenario::Scenario;
 use crate::sim::steps_in;
@@ -83,7 +83,7 @@ impl BalanceCheck {
 }
 
 /// The nudge a balance check gives `s`: see [`BalanceCheck::nudge`].
-pub fn default_nudge(s: &Scenario) -> Option<DivergenceSpec> {
+pub fn nudge_for(s: &Scenario) -> Option<DivergenceSpec> {
     let objective = &s.spec.objective;
     let horizon = objective.duration;
     if let Some(d) = &objective.divergence {
@@ -124,15 +124,14 @@ pub fn check_balance(s: &Scenario, x: &[f64], until: f64) -> Result<BalanceCheck
             "a balance check continues the motion past the horizon ({horizon} s): {until} s is not after it"
         ));
     }
-    let nudge = default_nudge(s);
+    let nudge = nudge_for(s);
     let mut continued = s.clone();
     continued.spec.objective.duration = until;
     continued.spec.objective.divergence = nudge.clone();
     continued.spec.also_scored_on.clear();
     continued.also_models.clear();
     continued.perturbations.clear();
-    let model = model_with_prosthesis(s, x);
-    let interval = steps_in(FRAME_PERIOD, model.time_step);
+    let interval = steps_in(FRAME_PERIOD, s.model.time_step);
     let (score, table) = Evaluator::new(continued).evaluate_recorded(x, interval);
     if score.terms.is_empty() {
         return Err(format!(
@@ -163,6 +162,6 @@ pub fn check_balance(s: &Scenario, x: &[f64], until: f64) -> Result<BalanceCheck
         stopped: score.reason,
         stand,
         com_over_feet_at_end: [last("com_x")? - feet("x")?, last("com_z")? - feet("z")?],
-        prosthesis: !model.passive_joints.is_empty(),
+        prosthesis: !s.model.passive_joints.is_empty(),
     })
 }
