@@ -510,8 +510,9 @@ pub fn balance_section(b: &BalanceCheck) -> String {
     let _ = writeln!(
         s,
         "| centre of mass over the feet's midpoint at the end | {x:.3} m fore-aft, {z:.3} m \
-         sideways: {} |",
-        if b.holds() { "drifted" } else { "went" }.to_string() + " " + b.direction()
+         sideways: {} {} |",
+        if b.holds() { "drifted" } else { "went" },
+        b.direction()
     );
     s
 }

@@ -439,22 +439,46 @@ fn divergence_spec(torque: f64) -> DivergenceSpec {
     }
 }
 
+/// Runs `sim` under `c` for `duration` s (or until a step fails: then `false`) with a twin of
+/// `spec` beside it, calling `each` after every step.
+fn run_with_twin(
+    mut sim: Simulation,
+    mut c: HoldController,
+    spec: &DivergenceSpec,
+    duration: f64,
+    mut each: impl FnMut(&Simulation),
+) -> (Divergence<HoldController>, bool) {
+    let mut twin = Divergence::new(spec, sim.model()).unwrap();
+    let steps = (duration / sim.model().time_step).round() as u64;
+    for _ in 0..steps {
+        if sim.step(&mut c).is_err() {
+            return (twin, false);
+        }
+        twin.after_step(sim.steps(), &sim, &c);
+        each(&sim);
+    }
+    (twin, true)
+}
+
+/// The twin of `tests/data/seated_hold.ron` held in its settled pose (every muscle at its
+/// minimum) after `duration` s; the simulation must not fail.
+fn seated_twin(spec: &DivergenceSpec, duration: f64) -> Divergence<HoldController> {
+    let m = model("tests/data/seated_hold.ron");
+    let sim = Simulation::new(m.clone());
+    let c = HoldController::new(&m, &sim.state().q, m.muscle_dynamics.min_excitation);
+    let (twin, completed) = run_with_twin(sim, c, spec, duration, |_| {});
+    assert!(completed, "the seated simulation failed");
+    twin
+}
+
 /// A body held in the chair by the seat and PD trunk torques is stable: a twin of it nudged once
 /// by a tiny trunk torque falls back towards it (a negative growth rate, charged nothing), and
 /// the distance between the two scales with the nudge, so the twin is an exact clone running in
 /// the linear range and not a second simulation that differs by itself.
 #[test]
 fn a_nudged_twin_of_a_seated_body_returns_and_its_distance_scales_with_the_nudge() {
-    let m = model("tests/data/seated_hold.ron");
     let run = |torque: f64| {
-        let mut sim = Simulation::new(m.clone());
-        let q0 = sim.state().q.clone();
-        let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
-        let mut twin = Divergence::new(&divergence_spec(torque), &m).unwrap();
-        while sim.state().time < 0.6 - 1e-9 {
-            sim.step(&mut c).unwrap();
-            twin.after_step(sim.steps(), &sim, &c);
-        }
+        let twin = seated_twin(&divergence_spec(torque), 0.6);
         (twin.rate().unwrap(), twin.distance().unwrap(), twin.term())
     };
     let (rate, small, term) = run(1e-3);
@@ -509,22 +533,12 @@ fn a_divergence_spec_that_nudges_nothing_or_measures_before_the_nudge_is_refused
 /// fit the rate over the horizon.
 #[test]
 fn a_divergence_window_that_ends_fits_what_a_simulation_ending_there_fits() {
-    let m = model("tests/data/seated_hold.ron");
     let run = |duration: f64, end_time: Option<f64>| {
-        let mut sim = Simulation::new(m.clone());
-        let q0 = sim.state().q.clone();
-        let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
         let spec = DivergenceSpec {
             end_time,
             ..divergence_spec(1e-3)
         };
-        let mut twin = Divergence::new(&spec, &m).unwrap();
-        let steps = (duration / m.time_step).round() as u64;
-        for _ in 0..steps {
-            sim.step(&mut c).unwrap();
-            twin.after_step(sim.steps(), &sim, &c);
-        }
-        twin.rate().unwrap()
+        seated_twin(&spec, duration).rate().unwrap()
     };
     let stopped = run(0.4, None);
     assert_eq!(run(0.6, Some(0.4)).to_bits(), stopped.to_bits());
@@ -562,18 +576,12 @@ fn servoed_stand(
         start_time: 1.0,
         ..divergence_spec(1e-3)
     };
-    let mut twin = Divergence::new(&spec, &m).unwrap();
     let com0 = sim.state().com;
     let mut excursion: f64 = 0.0;
-    let steps = (duration / m.time_step).round() as u64;
-    for _ in 0..steps {
-        if sim.step(&mut c).is_err() {
-            break;
-        }
-        twin.after_step(sim.steps(), &sim, &c);
+    let (twin, _) = run_with_twin(sim, c, &spec, duration, |sim| {
         let d = sim.state().com - com0;
         excursion = excursion.max(d.x.abs()).max(d.z.abs());
-    }
+    });
     (excursion, twin.rate())
 }
 

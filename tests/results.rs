@@ -12,7 +12,7 @@ use sts_opt::balance::check_balance;
 use sts_opt::evaluate::Evaluator;
 use sts_opt::output::{Table, read_table};
 use sts_opt::params::ParFile;
-use sts_opt::scenario::load_scenario;
+use sts_opt::scenario::{Scenario, load_scenario};
 use sts_opt::stability::TERM_NAME;
 
 /// The least value of a series (+∞ for none).
@@ -103,21 +103,31 @@ fn eval_of_the_committed_prosthesis_result_reproduces_its_score_and_meets_the_cr
     assert_ne!(half, c, "the half step re-simulated the same trajectory");
 }
 
+/// The committed prosthesis result's scenario, with `overrides`, and its parameter values.
+fn committed_prosthesis(overrides: &[&str]) -> (Scenario, Vec<f64>) {
+    let par = "results/prosthesis/best.par";
+    let text = std::fs::read_to_string(common::path(par)).unwrap();
+    let overrides: Vec<String> = overrides.iter().map(|o| o.to_string()).collect();
+    let s = load_scenario(&common::path("scenarios/prosthesis.ron"), &overrides).unwrap();
+    let (x, missing) = s.params.values_from(&ParFile::parse(&text, par).unwrap());
+    assert!(missing.is_empty(), "{missing:?}");
+    (s, x)
+}
+
 /// The committed stand is not an attractor: a twin nudged at 2 s by 1 mNm of lumbar torque for
 /// one step runs away from it at about 2 per second (the divergence term, weighted 0 here,
 /// which leaves the score bit for bit as it is), the same rate for a nudge 10 × smaller or of
-/// the other sign, as an exponential instability's growth is. README, "Robustness".
+/// the other sign, as an exponential instability's growth is. It is a slow fall timed to its
+/// horizon: continued past 5.5 s it goes down to the prosthetic side within half a second, and
+/// the balance check's rate, fitted up to the horizon while the motion goes on, is bit for bit
+/// that divergence term (the check's default nudge is the same: 1 mNm of lumbar torque 0.5 s
+/// after the task's start, fitted from 0.5 s later). README, "Robustness".
 #[test]
-fn a_nudged_twin_of_the_committed_stand_runs_away_at_about_two_per_second() {
-    let par = "results/prosthesis/best.par";
-    let text = std::fs::read_to_string(common::path(par)).unwrap();
-    let evaluate = |extra: Option<String>| {
-        let overrides: Vec<String> = std::iter::once("also_scored_on=[]".to_string())
-            .chain(extra)
-            .collect();
-        let s = load_scenario(&common::path("scenarios/prosthesis.ron"), &overrides).unwrap();
-        let (x, missing) = s.params.values_from(&ParFile::parse(&text, par).unwrap());
-        assert!(missing.is_empty(), "{missing:?}");
+fn the_committed_stand_runs_away_from_a_nudge_and_falls_after_its_horizon() {
+    let evaluate = |divergence: Option<String>| {
+        let mut overrides = vec!["also_scored_on=[]"];
+        overrides.extend(divergence.as_deref());
+        let (s, x) = committed_prosthesis(&overrides);
         Evaluator::new(s).evaluate(&x)
     };
     let rate_and_total = |torque: f64| {
@@ -143,34 +153,9 @@ fn a_nudged_twin_of_the_committed_stand_runs_away_at_about_two_per_second() {
             "{torque} Nm: {other}/s against {rate}/s"
         );
     }
-}
-
-/// The committed stand is a slow fall timed to its horizon: continued past 5.5 s it goes down to
-/// the prosthetic side within half a second (README, "Robustness"). The balance check's rate,
-/// fitted up to the horizon while the motion goes on, is bit for bit the divergence term of an
-/// evaluation that ends there with the same nudge (the check's default: 1 mNm of lumbar torque
-/// 0.5 s after the task's start, fitted from 0.5 s later).
-#[test]
-fn the_balance_check_finds_the_committed_stand_falling_to_the_prosthetic_side_after_its_horizon() {
-    let par = "results/prosthesis/best.par";
-    let text = std::fs::read_to_string(common::path(par)).unwrap();
-    let load = |overrides: &[&str]| {
-        let overrides: Vec<String> = overrides.iter().map(|o| o.to_string()).collect();
-        let s = load_scenario(&common::path("scenarios/prosthesis.ron"), &overrides).unwrap();
-        let (x, missing) = s.params.values_from(&ParFile::parse(&text, par).unwrap());
-        assert!(missing.is_empty(), "{missing:?}");
-        (s, x)
-    };
-    let (s, x) = load(&[]);
+    let (s, x) = committed_prosthesis(&[]);
     let check = check_balance(&s, &x, 11.0).unwrap();
-    let (measured, x) = load(&[
-        "also_scored_on=[]",
-        "objective.divergence=Some((nudge_time: 2.0, actuator: \"lumbar_extension\", \
-         torque: 0.001, start_time: 2.5, weight: 0))",
-    ]);
-    let score = Evaluator::new(measured).evaluate(&x);
-    let term = score.terms.iter().find(|t| t.name == TERM_NAME).unwrap();
-    assert_eq!(check.rate.map(f64::to_bits), Some(term.value.to_bits()));
+    assert_eq!(check.rate.map(f64::to_bits), Some(rate.to_bits()));
     let nudge = check.nudge.as_ref().unwrap();
     assert_eq!(
         (nudge.nudge_time, nudge.start_time, nudge.end_time),
