@@ -193,8 +193,13 @@ pub struct PassiveJointFit {
     pub dof: String,
     /// Stiffness k (Nm/rad).
     pub stiffness: f64,
-    /// Damping c (Nm·s/rad).
+    /// Damping c (Nm·s/rad): both ways, or while the angle increases where
+    /// `damping_decreasing` is fitted.
     pub damping: f64,
+    /// Damping while the angle decreases (Nm·s/rad), fitted apart for a joint whose model damps
+    /// the two directions differently (a hydraulic knee); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping_decreasing: Option<f64>,
     /// Rest angle q₀ the fit assumed (rad; the model's, not fitted).
     #[serde(default)]
     pub rest_angle: f64,
@@ -203,7 +208,8 @@ pub struct PassiveJointFit {
 /// Least-squares fit of τ = −k (q − q₀) − c q̇ to each passive joint's recorded torque
 /// (`<dof>.passive_torque`; rest angle q₀ from the model): the stiffness and damping the
 /// trajectory was simulated with, read back from the motion rather than from a parameter file.
-/// A joint that did not move enough to separate k from c is left out.
+/// A joint whose model damps the two directions differently gets a damping for each
+/// ([`fit_two_dampings`]). A joint that did not move enough to separate them is left out.
 pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFit>, String> {
     let mut fits = Vec::new();
     for pj in &model.passive_joints {
@@ -211,6 +217,18 @@ pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFi
         let tau = column(t, &format!("{name}.passive_torque"))?;
         let q = column(t, name)?;
         let qd = column(t, &format!("{name}_speed"))?;
+        if pj.damping_decreasing.is_some() {
+            if let Some([k, c, c_decreasing]) = fit_two_dampings(&tau, &q, &qd, pj.rest_angle) {
+                fits.push(PassiveJointFit {
+                    dof: name.clone(),
+                    stiffness: k,
+                    damping: c,
+                    damping_decreasing: Some(c_decreasing),
+                    rest_angle: pj.rest_angle,
+                });
+            }
+            continue;
+        }
         let (mut aa, mut ab, mut bb, mut at, mut bt) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for i in 0..tau.len() {
             let (a, b) = (-(q[i] - pj.rest_angle), -qd[i]);
@@ -228,10 +246,35 @@ pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFi
             dof: name.clone(),
             stiffness: (at * bb - bt * ab) / det,
             damping: (bt * aa - at * ab) / det,
+            damping_decreasing: None,
             rest_angle: pj.rest_angle,
         });
     }
     Ok(fits)
+}
+
+/// Least-squares fit of τ = −k (q − q₀) − c q̇ with c one value while q̇ ≥ 0 and another while
+/// q̇ < 0: `[k, c, c_decreasing]` (Nm/rad, Nm·s/rad), or `None` where the motion does not
+/// separate them (no motion in one direction).
+fn fit_two_dampings(tau: &[f64], q: &[f64], qd: &[f64], rest_angle: f64) -> Option<[f64; 3]> {
+    use rapier3d_f64::na::{Matrix3, Vector3};
+    let (mut normal, mut rhs) = (Matrix3::zeros(), Vector3::zeros());
+    for i in 0..tau.len() {
+        let increasing = qd[i] >= 0.0;
+        let r = Vector3::new(
+            -(q[i] - rest_angle),
+            if increasing { -qd[i] } else { 0.0 },
+            if increasing { 0.0 } else { -qd[i] },
+        );
+        normal += r * r.transpose();
+        rhs += r * tau[i];
+    }
+    let scale = normal[(0, 0)] * normal[(1, 1)] * normal[(2, 2)];
+    if normal.determinant().abs() <= 1e-9 * scale {
+        return None;
+    }
+    let x = normal.lu().solve(&rhs)?;
+    Some([x[0], x[1], x[2]])
 }
 
 /// Pelvis height (m) that counts as standing: the baseline criterion "pelvis at 0.88 m by 1.5 s".

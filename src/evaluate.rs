@@ -4,7 +4,7 @@
 //! perturbations, whose scores it combines: their mean or the worst).
 //! Deterministic: the same vector always gives the bitwise same score.
 
-use crate::model::Model;
+use crate::model::{Model, PassiveJoint};
 use crate::objective::{End, Measures, Score};
 use crate::output::{Table, record_row, trajectory_labels};
 use crate::scenario::{Combine, ProsthesisBinding, Scenario};
@@ -60,19 +60,21 @@ pub const CUT_CHECK_INTERVAL: f64 = 0.01;
 /// Nm/deg → Nm/rad (and Nm·s/deg → Nm·s/rad).
 pub const PER_DEG_TO_PER_RAD: f64 = 180.0 / std::f64::consts::PI;
 
-/// The spring a candidate gives a prosthetic joint: stiffness (Nm/rad), damping (Nm·s/rad) and
-/// rest angle (rad; the model's own where the scenario does not free it).
-pub fn prosthesis_spring(b: &ProsthesisBinding, model: &Model, x: &[f64]) -> (f64, f64, f64) {
-    let rest_angle = b
-        .rest_angle
-        .map_or(model.passive_joints[b.passive_joint].rest_angle, |i| {
-            x[i].to_radians()
-        });
-    (
-        x[b.stiffness] * PER_DEG_TO_PER_RAD,
-        x[b.damping] * PER_DEG_TO_PER_RAD,
-        rest_angle,
-    )
+/// The passive joint a candidate gives a prosthetic joint: stiffness (Nm/rad), damping (Nm·s/rad),
+/// the damping while the angle decreases and the rest angle (rad), each the model's own where
+/// the scenario does not free it (an unfreed decreasing damping: the model's, or the candidate's
+/// damping both ways where the model has none).
+pub fn prosthesis_joint(b: &ProsthesisBinding, model: &Model, x: &[f64]) -> PassiveJoint {
+    let own = &model.passive_joints[b.passive_joint];
+    PassiveJoint {
+        dof: own.dof,
+        stiffness: x[b.stiffness] * PER_DEG_TO_PER_RAD,
+        damping: x[b.damping] * PER_DEG_TO_PER_RAD,
+        damping_decreasing: b
+            .damping_decreasing
+            .map_or(own.damping_decreasing, |i| Some(x[i] * PER_DEG_TO_PER_RAD)),
+        rest_angle: b.rest_angle.map_or(own.rest_angle, |i| x[i].to_radians()),
+    }
 }
 
 /// The scenario's model with a candidate's prosthesis written into its passive joints: the model
@@ -80,9 +82,7 @@ pub fn prosthesis_spring(b: &ProsthesisBinding, model: &Model, x: &[f64]) -> (f6
 pub fn model_with_prosthesis(s: &Scenario, x: &[f64]) -> Model {
     let mut model = (*s.model).clone();
     for b in &s.prosthesis {
-        let (k, c, rest_angle) = prosthesis_spring(b, &s.model, x);
-        let pj = &mut model.passive_joints[b.passive_joint];
-        (pj.stiffness, pj.damping, pj.rest_angle) = (k, c, rest_angle);
+        model.passive_joints[b.passive_joint] = prosthesis_joint(b, &s.model, x);
     }
     model
 }
@@ -261,8 +261,8 @@ impl Evaluator {
         }
         let mut sim = settled.simulation.clone();
         for b in &s.prosthesis {
-            let (k, c, rest_angle) = prosthesis_spring(b, sim.model(), x);
-            sim.set_passive_joint(b.passive_joint, k, c, rest_angle);
+            let joint = prosthesis_joint(b, sim.model(), x);
+            sim.set_passive_joint(b.passive_joint, joint);
         }
         let model = sim.model().clone();
         let mut controller = s.layout.bind(&model, x);

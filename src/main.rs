@@ -854,8 +854,19 @@ fn optimise(
             let rest = pb
                 .rest_angle
                 .map_or(String::new(), |r| format!(", rest angle {:.2} deg", b.x[r]));
+            let (damping, decreasing) = match pb.damping_decreasing {
+                Some(i) => (
+                    "damping while extending",
+                    format!(
+                        ", while flexing {:.4} Nm·s/deg ({:.3} Nm·s/rad)",
+                        b.x[i],
+                        b.x[i] * deg_to_rad
+                    ),
+                ),
+                None => ("damping", String::new()),
+            };
             println!(
-                "  {dof}: stiffness {:.4} Nm/deg ({:.3} Nm/rad), damping {:.4} Nm·s/deg ({:.3} Nm·s/rad){rest}{thesis}",
+                "  {dof}: stiffness {:.4} Nm/deg ({:.3} Nm/rad), {damping} {:.4} Nm·s/deg ({:.3} Nm·s/rad){decreasing}{rest}{thesis}",
                 b.x[*k],
                 b.x[*k] * deg_to_rad,
                 b.x[*c],
@@ -1088,11 +1099,10 @@ fn run(cli: Cli) -> Result<()> {
                         .iter_mut()
                         .find(|p| p.dof == dof)
                         .with_context(|| format!("model has no passive joint on `{name}`"))?;
-                    (pj.stiffness, pj.damping, pj.rest_angle) = (
-                        fitted_joint.stiffness,
-                        fitted_joint.damping,
-                        fitted_joint.rest_angle,
-                    );
+                    *pj = sts_opt::model::PassiveJoint {
+                        dof,
+                        ..fitted_joint.clone()
+                    };
                 }
             }
             // Default coordinate values: the settled seated pose our simulations start from.

@@ -265,10 +265,14 @@ pub fn model_to_osim(model: &Model) -> String {
     }
     for p in &model.passive_joints {
         let d = &model.dofs[p.dof].name;
+        let damping = match p.damping_decreasing {
+            Some(c) => format!("{:?}*max(qdot,0)-{c:?}*min(qdot,0)", p.damping),
+            None => format!("{:?}*qdot", p.damping),
+        };
         let _ = writeln!(
             s,
-            r#"<ExpressionBasedCoordinateForce name="{d}_prosthesis"><coordinate>{d}</coordinate><expression>-{:?}*(q-({:?}))-{:?}*qdot</expression></ExpressionBasedCoordinateForce>"#,
-            p.stiffness, p.rest_angle, p.damping
+            r#"<ExpressionBasedCoordinateForce name="{d}_prosthesis"><coordinate>{d}</coordinate><expression>-{:?}*(q-({:?}))-{damping}</expression></ExpressionBasedCoordinateForce>"#,
+            p.stiffness, p.rest_angle
         );
     }
     let _ = writeln!(s, "</objects></ForceSet>");

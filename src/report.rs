@@ -728,15 +728,37 @@ fn markdown(
             let thesis = thesis_prosthesis(&f.dof)
                 .map_or("—".to_string(), |(k, c)| format!("{k:.4}, {c:.4}"));
             let per_deg_to_per_rad = crate::evaluate::PER_DEG_TO_PER_RAD;
+            let (per_deg, per_rad) = match f.damping_decreasing {
+                Some(c) => (
+                    format!(
+                        "{:.4} / {:.4}",
+                        f.damping / per_deg_to_per_rad,
+                        c / per_deg_to_per_rad
+                    ),
+                    format!("{:.3} / {c:.3}", f.damping),
+                ),
+                None => (
+                    format!("{:.4}", f.damping / per_deg_to_per_rad),
+                    format!("{:.3}", f.damping),
+                ),
+            };
             let _ = writeln!(
                 s,
-                "| {} | {:.4} | {:.3} | {:.4} | {:.3} | {:.2} | {thesis} |",
+                "| {} | {:.4} | {:.3} | {per_deg} | {per_rad} | {:.2} | {thesis} |",
                 f.dof,
                 f.stiffness / per_deg_to_per_rad,
                 f.stiffness,
-                f.damping / per_deg_to_per_rad,
-                f.damping,
                 f.rest_angle.to_degrees()
+            );
+        }
+        if a.passive_joints
+            .iter()
+            .any(|f| f.damping_decreasing.is_some())
+        {
+            let _ = writeln!(
+                s,
+                "\nTwo dampings: while the angle increases / while it decreases (knee extension / \
+                 flexion; at the ankle, dorsiflexion / plantarflexion), each fitted apart."
             );
         }
     }

@@ -141,8 +141,15 @@ pub struct ProsthesisSpec {
     pub dof: String,
     /// Stiffness in Nm/deg.
     pub stiffness: ParamInit,
-    /// Damping in Nm·s/deg.
+    /// Damping in Nm·s/deg: both ways, or only while the angle increases (knee extension) where
+    /// `damping_decreasing` is given.
     pub damping: ParamInit,
+    /// Damping in Nm·s/deg while the angle decreases (knee flexion, ankle plantarflexion): a
+    /// hydraulic knee's flexion resistance, set apart from its extension resistance. Absent, the
+    /// model's passive joint keeps its own (or `damping` acts both ways) and no parameter is
+    /// added; left out of a written scenario then, so that older scenarios keep their hash.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping_decreasing: Option<ParamInit>,
     /// Rest angle in deg, the angle at which the spring gives no torque: the prosthetist's
     /// alignment (an ankle set in dorsiflexion pushes the shank forward over the foot). Absent,
     /// the model's passive joint keeps its own rest angle and no parameter is added. Left out of
@@ -310,6 +317,9 @@ pub struct ProsthesisBinding {
     pub stiffness: usize,
     /// Parameter index of the damping (Nm·s/deg).
     pub damping: usize,
+    /// Parameter index of the damping while the angle decreases (Nm·s/deg), where the scenario
+    /// frees it.
+    pub damping_decreasing: Option<usize>,
     /// Parameter index of the rest angle (deg), where the scenario frees it.
     pub rest_angle: Option<usize>,
 }
@@ -1213,18 +1223,17 @@ fn build_parameters(
             format!("prosthesis.{}.damping", p.name),
             p.damping,
         )?;
-        let rest_angle = match p.rest_angle {
-            Some(init) => Some(add(
-                &mut space,
-                format!("prosthesis.{}.rest_angle", p.name),
-                init,
-            )?),
-            None => None,
+        let mut optional = |field: &str, init: Option<ParamInit>| match init {
+            Some(init) => add(&mut space, format!("prosthesis.{}.{field}", p.name), init).map(Some),
+            None => Ok(None),
         };
+        let damping_decreasing = optional("damping_decreasing", p.damping_decreasing)?;
+        let rest_angle = optional("rest_angle", p.rest_angle)?;
         prosthesis.push(ProsthesisBinding {
             passive_joint: pj,
             stiffness: k,
             damping: c,
+            damping_decreasing,
             rest_angle,
         });
     }

@@ -282,6 +282,47 @@ fn passive_joint_stiffness_and_damping_are_recovered_from_the_recorded_torque() 
     assert!((fits[0].damping - c).abs() < 1e-9, "{fits:?}");
 }
 
+#[test]
+fn a_hydraulic_knee_has_its_flexion_and_extension_damping_recovered_apart() {
+    // The knee damps flexion (q̇ < 0) with 3.5 and extension with 0.4 Nm·s/rad: the fit of a model
+    // whose knee damps the directions differently recovers both, and the single damping fitted
+    // to the same motion with the symmetric model is neither.
+    let mut m = (*common::model("scenarios/models/prosthesis.ron")).clone();
+    let (k, c_extending, c_flexing) = (8.2, 0.4, 3.5);
+    let t = times(500, 0.01);
+    let labels = [
+        "time",
+        "knee_angle_l",
+        "knee_angle_l_speed",
+        "knee_angle_l.passive_torque",
+    ]
+    .map(String::from)
+    .to_vec();
+    let rows: Vec<Vec<f64>> = t
+        .iter()
+        .map(|&t| {
+            let (q, qd) = (-0.8 + 0.6 * (3.0 * t).sin(), 1.8 * (3.0 * t).cos());
+            let c = if qd < 0.0 { c_flexing } else { c_extending };
+            vec![t, q, qd, -k * q - c * qd]
+        })
+        .collect();
+    m.passive_joints
+        .retain(|p| m.dofs[p.dof].name == "knee_angle_l");
+    let table = Table { labels, rows };
+    let symmetric = passive_joint_fits(&m, &table).unwrap();
+    assert_eq!(symmetric[0].damping_decreasing, None);
+    assert!(
+        (symmetric[0].damping - c_extending).abs() > 0.5,
+        "{symmetric:?}"
+    );
+    m.passive_joints[0].damping_decreasing = Some(1.0);
+    let fits = passive_joint_fits(&m, &table).unwrap();
+    assert!((fits[0].stiffness - k).abs() < 1e-9, "{fits:?}");
+    assert!((fits[0].damping - c_extending).abs() < 1e-9, "{fits:?}");
+    let flexing = fits[0].damping_decreasing.expect("two dampings fitted");
+    assert!((flexing - c_flexing).abs() < 1e-9, "{fits:?}");
+}
+
 fn stand_table(pelvis: impl Fn(f64) -> f64) -> Table {
     let labels = [
         "time",

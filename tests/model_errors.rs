@@ -293,3 +293,31 @@ fn a_patch_that_is_its_own_base_is_refused() {
         "{e}"
     );
 }
+
+/// A passive joint's damping while flexing (`damping_decreasing_nms_per_deg`) loads in SI units,
+/// and a negative one is refused at its own line.
+#[test]
+fn a_passive_joint_damps_flexion_apart_only_with_a_valid_damping() {
+    let joint = |c: &str| {
+        format!(
+            "add_passive_joints: [(dof: \"knee_angle_r\", stiffness_nm_per_deg: 0, damping_nms_per_deg: 0.1,\n  damping_decreasing_nms_per_deg: {c})]"
+        )
+    };
+    let p = patch_on_baseline("hydraulic.ron", &joint("2.0"));
+    let m = load_model(&p).unwrap().model;
+    let knee = m.passive_joints.last().unwrap();
+    assert_eq!(m.dofs[knee.dof].name, "knee_angle_r");
+    assert_eq!(
+        knee.damping_decreasing,
+        Some(2.0 * 180.0 / std::f64::consts::PI)
+    );
+    let p = patch_on_baseline("hydraulic_bad.ron", &joint("-1"));
+    let e = load_model(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("hydraulic_bad.ron:3:")
+            && e.contains(
+                "`damping_decreasing_nms_per_deg` must be zero or a positive number of Nm·s/deg"
+            ),
+        "{e}"
+    );
+}

@@ -147,6 +147,42 @@ fn opensim_agrees_on_mass_lengths_and_moment_arms_of_the_prosthesis_model() {
     eprintln!("prosthesis: {report}");
 }
 
+/// The exported prosthetic spring–dampers give OpenSim our torque, for a hydraulic knee (flexion
+/// damped 100 times more than extension, written with `max`/`min` of q̇) in both directions and
+/// for the symmetric ankle.
+#[test]
+fn opensim_gives_our_torque_for_a_hydraulic_prosthetic_knee() {
+    let mut m = (*common::model("scenarios/models/prosthesis.ron")).clone();
+    let per_rad = 180.0 / std::f64::consts::PI;
+    for p in &mut m.passive_joints {
+        if m.dofs[p.dof].name == "knee_angle_l" {
+            p.damping_decreasing = Some(100.0 * p.damping);
+            p.rest_angle = 3f64.to_radians();
+        }
+        p.stiffness = 0.5 * per_rad;
+    }
+    let dir = common::Scratch::new("osim-hydraulic");
+    let osim = dir.join("model.osim");
+    std::fs::write(&osim, sts_opt::osim::model_to_osim(&m)).unwrap();
+    let mut cases = Vec::new();
+    for p in &m.passive_joints {
+        let name = &m.dofs[p.dof].name;
+        for (q, qdot) in [(-0.5, 1.0), (-0.5, -1.0), (0.2, -0.3)] {
+            cases.push(serde_json::json!({
+                "force": format!("{name}_prosthesis"),
+                "coordinate": name,
+                "q": q,
+                "qdot": qdot,
+                "torque": p.torque(q, qdot),
+            }));
+        }
+    }
+    let exp = dir.join("expected.json");
+    std::fs::write(&exp, serde_json::to_string(&cases).unwrap()).unwrap();
+    let (stdout, _) = run_opensim_script("passive_torque.py", &[&osim, &exp]);
+    eprintln!("{stdout}");
+}
+
 /// OpenSim's inverse dynamics on our simulated rise (the committed baseline, 0–2 s), with our
 /// contact forces as its external loads, against our net joint moments (muscles, ligaments,
 /// trunk actuators, joint damping).

@@ -1736,10 +1736,17 @@ fn bound_prosthesis_parameters_reach_the_passive_joints() {
     let b = s.prosthesis[0];
     let (k_deg, c_deg, q0) = (0.5, 0.02, 5f64.to_radians());
     let per_rad = sts_opt::evaluate::PER_DEG_TO_PER_RAD;
-    sim.set_passive_joint(b.passive_joint, k_deg * per_rad, c_deg * per_rad, q0);
+    let dof = s.model.passive_joints[b.passive_joint].dof;
+    let joint = sts_opt::model::PassiveJoint {
+        dof,
+        stiffness: k_deg * per_rad,
+        damping: c_deg * per_rad,
+        damping_decreasing: None,
+        rest_angle: q0,
+    };
+    sim.set_passive_joint(b.passive_joint, joint);
     let mut c = sts_opt::controller::ConstantExcitation::uniform(&s.model, 0.01);
     sim.step(&mut c).unwrap();
-    let dof = s.model.passive_joints[b.passive_joint].dof;
     let (q, qd) = (sim.state().q[dof], sim.state().qdot[dof]);
     sim.step(&mut c).unwrap();
     let expected = -k_deg * per_rad * (q - q0) - c_deg * per_rad * qd;
@@ -1758,6 +1765,52 @@ fn bound_prosthesis_parameters_reach_the_passive_joints() {
         .rest_angle
         .expect("the ankle's rest angle is free");
     assert_eq!(s.params.params[ankle].name, "prosthesis.ankle.rest_angle");
+}
+
+#[test]
+fn a_freed_flexion_damping_reaches_the_prosthetic_knee() {
+    // `damping_decreasing` frees a hydraulic knee's flexion resistance apart from its extension
+    // resistance: the parameter reaches the model, and the simulated joint's torque uses the
+    // damping of the direction it moves in: τ = −k·(q − q0) − c(q̇)·q̇.
+    let prosthesis = "prosthesis=[(name: \"knee\", dof: \"knee_angle_l\", stiffness: (0.1, 0.02, 0, 5), \
+        damping: (0.02, 0.01, 0, 2), damping_decreasing: Some((2, 0.1, 0, 10))), (name: \"ankle\", \
+        dof: \"ankle_angle_l\", stiffness: (0.2, 0.1, 0, 5), damping: (0.1, 0.01, 0, 2))]";
+    let s = quick("scenarios/prosthesis.ron", &[prosthesis]);
+    let b = s.prosthesis[0];
+    let i = b
+        .damping_decreasing
+        .expect("the knee's flexion damping is a parameter");
+    assert_eq!(
+        s.params.params[i].name,
+        "prosthesis.knee.damping_decreasing"
+    );
+    assert_eq!(s.prosthesis[1].damping_decreasing, None);
+    let per_rad = sts_opt::evaluate::PER_DEG_TO_PER_RAD;
+    let mut x = s.params.means();
+    (x[b.damping], x[i]) = (0.02, 2.0);
+    let model = sts_opt::evaluate::model_with_prosthesis(&s, &x);
+    let knee = &model.passive_joints[b.passive_joint];
+    assert_eq!(knee.damping_decreasing, Some(2.0 * per_rad));
+    assert_eq!(knee.damping, 0.02 * per_rad);
+    assert_eq!(
+        model.passive_joints[s.prosthesis[1].passive_joint].damping_decreasing,
+        None
+    );
+    let joint = knee.clone();
+    let mut sim = sts_opt::sim::Simulation::new(s.model.clone());
+    sim.set_passive_joint(b.passive_joint, joint.clone());
+    let mut c = sts_opt::controller::ConstantExcitation::uniform(&s.model, 0.01);
+    let mut directions = [false; 2];
+    for _ in 0..2000 {
+        let (q, qd) = (sim.state().q[joint.dof], sim.state().qdot[joint.dof]);
+        sim.step(&mut c).unwrap();
+        let damping = if qd < 0.0 { 2.0 } else { 0.02 } * per_rad;
+        let expected = -joint.stiffness * (q - joint.rest_angle) - damping * qd;
+        let tau = sim.state().passive_torques[b.passive_joint];
+        assert!((tau - expected).abs() < 1e-9, "{tau} against {expected}");
+        directions[usize::from(qd < 0.0)] |= qd.abs() > 1e-3;
+    }
+    assert_eq!(directions, [true, true], "the knee moved both ways");
 }
 
 #[test]

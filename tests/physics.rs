@@ -8,6 +8,7 @@ use sts_opt::controller::ConstantExcitation;
 use sts_opt::evaluate::Evaluator;
 use sts_opt::model::FrictionIntegration;
 use sts_opt::model::JointFormulation;
+use sts_opt::model::PassiveJoint;
 use sts_opt::objective::DivergenceSpec;
 use sts_opt::params::ParFile;
 use sts_opt::scenario::load_scenario;
@@ -280,16 +281,32 @@ fn multibody_readout_matches_the_reference_kinematics() {
     }
 }
 
-/// Period (s) and amplitude decay rate (1/s) of the spring hinge over 5 s.
-fn oscillate(damping_nms_per_deg: f64, formulation: JointFormulation) -> (f64, f64) {
+/// The spring hinge's swing over 5 s with damping `damping_nms_per_deg`, or that only while the
+/// angle increases and `damping_decreasing` (Nm·s/deg) while it decreases: its period (s),
+/// amplitude decay rate (1/s) and first trough (rad; released at +0.2 rad, so the first
+/// half-swing is a decreasing one).
+struct Swing {
+    period: f64,
+    decay: f64,
+    first_trough: f64,
+}
+
+fn oscillate(
+    damping_nms_per_deg: f64,
+    damping_decreasing: Option<f64>,
+    formulation: JointFormulation,
+) -> Swing {
+    let per_rad = 180.0 / std::f64::consts::PI;
     let mut mm = (*model("tests/data/spring_hinge.ron")).clone();
-    mm.passive_joints[0].damping = damping_nms_per_deg * 180.0 / std::f64::consts::PI;
+    mm.passive_joints[0].damping = damping_nms_per_deg * per_rad;
+    mm.passive_joints[0].damping_decreasing = damping_decreasing.map(|c| c * per_rad);
     mm.joint_formulation = formulation;
     let m = std::sync::Arc::new(mm);
     let mut sim = Simulation::new(m.clone());
     let mut c = ConstantExcitation::uniform(&m, 0.0);
     let mut crossings = Vec::new();
     let mut peaks = Vec::new();
+    let mut first_trough = None;
     let (mut prev, mut prev_rate) = (sim.state().q[0], 0.0);
     while sim.state().time < 5.0 {
         sim.step(&mut c).unwrap();
@@ -300,13 +317,19 @@ fn oscillate(damping_nms_per_deg: f64, formulation: JointFormulation) -> (f64, f
         if prev_rate > 0.0 && qd <= 0.0 {
             peaks.push((t, q));
         }
+        if prev_rate < 0.0 && qd >= 0.0 && first_trough.is_none() {
+            first_trough = Some(q);
+        }
         prev = q;
         prev_rate = qd;
     }
     let period = (crossings[crossings.len() - 1] - crossings[0]) / (crossings.len() - 1) as f64;
     let (first, last) = (peaks[0], peaks[peaks.len() - 1]);
-    let decay = (first.1 / last.1).ln() / (last.0 - first.0);
-    (period, decay)
+    Swing {
+        period,
+        decay: (first.1 / last.1).ln() / (last.0 - first.0),
+        first_trough: first_trough.expect("the hinge swings back"),
+    }
 }
 
 #[test]
@@ -315,12 +338,13 @@ fn passive_spring_damper_has_the_known_stiffness_and_damping() {
     let k = 180.0 / std::f64::consts::PI;
     let analytic_period = std::f64::consts::TAU * (i_hinge / k).sqrt();
     for formulation in [JointFormulation::Multibody, JointFormulation::Impulse] {
-        let (period, decay_undamped) = oscillate(0.0, formulation);
+        let undamped = oscillate(0.0, None, formulation);
+        let (period, decay_undamped) = (undamped.period, undamped.decay);
         assert!(
             (period - analytic_period).abs() / analytic_period < 5e-3,
             "{formulation:?}: period {period} vs {analytic_period}"
         );
-        let (_, decay) = oscillate(0.01, formulation);
+        let decay = oscillate(0.01, None, formulation).decay;
         // Amplitude decays as e^{-c t / (2 I)}; subtract the integrator's own decay (undamped run).
         let c = 0.01 * 180.0 / std::f64::consts::PI;
         let expected = c / (2.0 * i_hinge);
@@ -332,6 +356,41 @@ fn passive_spring_damper_has_the_known_stiffness_and_damping() {
         eprintln!(
             "{formulation:?}: period {period:.5} s (analytic {analytic_period:.5}), decay {measured:.4}/s (analytic {expected:.4}), integrator decay {decay_undamped:.4}/s"
         );
+    }
+}
+
+#[test]
+fn a_hydraulic_damper_resists_only_its_own_direction() {
+    // Damping 0.01 Nm·s/deg in one direction only: the hinge, released at +0.2 rad, loses the
+    // first half-swing's share (e^{-c T / (4 I)}, 9 %) only where its first, decreasing swing is
+    // the damped one, and over many swings decays at half the rate of the same damping both ways
+    // (c / (4 I)).
+    let i_hinge = 0.02 + 1.5;
+    let c = 0.01 * 180.0 / std::f64::consts::PI;
+    for formulation in [JointFormulation::Multibody, JointFormulation::Impulse] {
+        let undamped = oscillate(0.0, None, formulation);
+        let flexion_only = oscillate(0.0, Some(0.01), formulation);
+        let extension_only = oscillate(0.01, Some(0.0), formulation);
+        let half_swing = (-c * undamped.period / (4.0 * i_hinge)).exp();
+        let lost = |s: &Swing| s.first_trough / undamped.first_trough;
+        assert!(
+            (lost(&flexion_only) - half_swing).abs() < 0.01,
+            "{formulation:?}: the damped first half-swing keeps {} of its amplitude, expected {half_swing}",
+            lost(&flexion_only)
+        );
+        assert!(
+            (lost(&extension_only) - 1.0).abs() < 0.002,
+            "{formulation:?}: the undamped first half-swing keeps {} of its amplitude",
+            lost(&extension_only)
+        );
+        let expected = c / (4.0 * i_hinge);
+        for (which, swing) in [("flexion", &flexion_only), ("extension", &extension_only)] {
+            let measured = swing.decay - undamped.decay;
+            assert!(
+                (measured - expected).abs() / expected < 0.1,
+                "{formulation:?}, {which} damping only: decay {measured} vs {expected}"
+            );
+        }
     }
 }
 
@@ -566,7 +625,14 @@ fn servoed_stand(
             } else {
                 (ankle_k, ankle_c)
             };
-            sim.set_passive_joint(p, k * per_rad, c * per_rad, q0[dof]);
+            let joint = PassiveJoint {
+                dof,
+                stiffness: k * per_rad,
+                damping: c * per_rad,
+                damping_decreasing: None,
+                rest_angle: q0[dof],
+            };
+            sim.set_passive_joint(p, joint);
         }
     }
     let mut c = HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);

@@ -1444,12 +1444,22 @@ fn check_passive(
         p.damping_nms_per_deg,
         "Nm·s/deg",
     );
+    if let Some(c_decreasing) = p.damping_decreasing_nms_per_deg {
+        c.non_negative(
+            o,
+            "damping_decreasing_nms_per_deg",
+            &what,
+            c_decreasing,
+            "Nm·s/deg",
+        );
+    }
     c.finite(o, "rest_angle_deg", &what, &[p.rest_angle_deg]);
     let per_rad = 180.0 / std::f64::consts::PI;
     Some(PassiveJoint {
         dof,
         stiffness: p.stiffness_nm_per_deg * per_rad,
         damping: p.damping_nms_per_deg * per_rad,
+        damping_decreasing: p.damping_decreasing_nms_per_deg.map(|c| c * per_rad),
         rest_angle: p.rest_angle_deg / per_rad,
     })
 }

@@ -187,17 +187,35 @@ pub struct Actuator {
     pub max_torque: f64,
 }
 
-/// A passive rotational spring–damper, SI units.
+/// A passive rotational spring–damper, SI units: τ = −k·(q − q0) − c(q̇)·q̇.
 #[derive(Debug, Clone)]
 pub struct PassiveJoint {
     /// DoF index.
     pub dof: usize,
     /// Stiffness in Nm/rad.
     pub stiffness: f64,
-    /// Damping in Nm·s/rad.
+    /// Damping in Nm·s/rad: both ways, or while the angle increases where `damping_decreasing`
+    /// is set.
     pub damping: f64,
+    /// Damping in Nm·s/rad while the angle decreases (knee flexion); `None`: `damping` both ways.
+    pub damping_decreasing: Option<f64>,
     /// Rest angle in rad.
     pub rest_angle: f64,
+}
+
+impl PassiveJoint {
+    /// The damping (Nm·s/rad) acting at angular velocity `qdot` (rad/s).
+    pub fn damping_at(&self, qdot: f64) -> f64 {
+        match self.damping_decreasing {
+            Some(c) if qdot < 0.0 => c,
+            _ => self.damping,
+        }
+    }
+
+    /// The joint's torque (Nm) at angle `q` (rad) and angular velocity `qdot` (rad/s).
+    pub fn torque(&self, q: f64, qdot: f64) -> f64 {
+        -self.stiffness * (q - self.rest_angle) - self.damping_at(qdot) * qdot
+    }
 }
 
 /// Muscle model constants (see [`spec::MuscleDynamicsSpec`]).

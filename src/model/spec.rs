@@ -267,7 +267,8 @@ pub struct ActuatorSpec {
     pub max_torque: f64,
 }
 
-/// A passive spring–damper τ = −k·(q − q0) − c·q̇ on one rotational DoF (prosthetic joints).
+/// A passive spring–damper τ = −k·(q − q0) − c·q̇ on one rotational DoF (prosthetic joints), c
+/// optionally different while the angle decreases (a hydraulic knee's flexion resistance).
 /// Values are per degree, as prosthetists and the thesis quote them.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -276,8 +277,15 @@ pub struct PassiveJointSpec {
     pub dof: String,
     /// Stiffness k in Nm/deg.
     pub stiffness_nm_per_deg: f64,
-    /// Damping c in Nm·s/deg.
+    /// Damping c in Nm·s/deg: both ways, or only while the angle increases where
+    /// `damping_decreasing_nms_per_deg` is given.
     pub damping_nms_per_deg: f64,
+    /// Damping in Nm·s/deg while the angle decreases (q̇ < 0): a hydraulic knee's separate flexion
+    /// resistance (knee flexion is negative in the model; at the ankle, plantarflexion). Absent,
+    /// `damping_nms_per_deg` acts both ways; left out of a written model then, so that older
+    /// models keep their text.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping_decreasing_nms_per_deg: Option<f64>,
     /// Rest angle q0 in degrees.
     #[serde(default)]
     pub rest_angle_deg: f64,

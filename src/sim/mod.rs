@@ -10,7 +10,7 @@ pub mod friction;
 pub mod world;
 
 use crate::contact::{self, PairProperties, Penetration};
-use crate::model::{DofKind, Model, Shape};
+use crate::model::{DofKind, Model, PassiveJoint, Shape};
 use crate::muscle::{MuscleOutput, MuscleParams, MuscleState};
 use coords::{joint_torque, read_coordinates};
 use rapier3d_f64::na::{Isometry3, Point3, Vector3};
@@ -325,14 +325,17 @@ impl Simulation {
         sim
     }
 
-    /// Sets passive joint `p`'s stiffness (Nm/rad), damping (Nm·s/rad) and rest angle (rad), in
-    /// the model and in rapier.
-    pub fn set_passive_joint(&mut self, p: usize, stiffness: f64, damping: f64, rest_angle: f64) {
+    /// Replaces passive joint `p` (its stiffness, dampings and rest angle; the DoF must stay the
+    /// same), in the model and in rapier.
+    pub fn set_passive_joint(&mut self, p: usize, joint: PassiveJoint) {
         let model = Arc::make_mut(&mut self.model);
-        model.passive_joints[p].stiffness = stiffness;
-        model.passive_joints[p].damping = damping;
-        model.passive_joints[p].rest_angle = rest_angle;
-        self.world.update_passive(&self.model, p);
+        assert_eq!(
+            model.passive_joints[p].dof, joint.dof,
+            "a passive joint keeps its DoF"
+        );
+        model.passive_joints[p] = joint;
+        let qdot = self.state.qdot[model.passive_joints[p].dof];
+        self.world.update_passive(&self.model, p, qdot);
     }
 
     /// The model being simulated.
@@ -696,10 +699,13 @@ impl Simulation {
         }
         let explicit_passive = self.world.formulation == crate::model::JointFormulation::Impulse;
         for (p, pj) in model.passive_joints.iter().enumerate() {
-            let t = -pj.stiffness * (s.q[pj.dof] - pj.rest_angle) - pj.damping * s.qdot[pj.dof];
+            let qdot = s.qdot[pj.dof];
+            let t = pj.torque(s.q[pj.dof], qdot);
             s.passive_torques[p] = t;
             if explicit_passive {
                 tau[pj.dof] += t;
+            } else if pj.damping_decreasing.is_some() {
+                self.world.set_passive_damping(model, pj.dof, qdot);
             }
         }
         if explicit_passive {

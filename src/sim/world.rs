@@ -37,8 +37,6 @@ pub struct World {
     pub handles: Vec<RigidBodyHandle>,
     /// Multibody link id of each model body (multibody formulation).
     pub links: Vec<usize>,
-    /// Offset of each model DoF in the multibody's generalised velocity (multibody formulation).
-    pub assembly: Vec<usize>,
     /// Which formulation this world uses.
     pub formulation: JointFormulation,
 }
@@ -91,7 +89,6 @@ impl World {
             gravity: Vector::new(0.0, -model.gravity, 0.0),
             handles: Vec::new(),
             links: Vec::new(),
-            assembly: vec![0; model.dofs.len()],
             formulation: model.joint_formulation,
         };
         let poses = body_poses(model, q);
@@ -175,24 +172,28 @@ impl World {
             .get_multibody_mut(link.multibody)
             .expect("multibody exists");
         let mut displacement = vec![0.0; mb.ndofs()];
+        // Offset of each model DoF in the generalised velocity, as built: rapier renumbers them
+        // once a fixed root's six DoFs are dropped (a test rig hinged to the ground), so later
+        // changes read the link's offset afresh ([`Self::set_passive_damping`]).
+        let mut assembly = vec![0; model.dofs.len()];
         for (j, joint) in model.joints.iter().enumerate() {
             let lk = mb.link(self.links[joint.child]).expect("link exists");
             let asm = lk.assembly_id();
             match joint.kind {
                 JointKind::Free => {
                     for (k, &d) in joint.dofs.iter().enumerate() {
-                        self.assembly[d] = asm + k;
+                        assembly[d] = asm + k;
                     }
                 }
                 JointKind::Spherical => {
                     let rot = joint_rotation(model, j, q).scaled_axis();
                     for (k, &d) in joint.dofs.iter().enumerate() {
-                        self.assembly[d] = asm + k;
+                        assembly[d] = asm + k;
                         displacement[asm + k] = rot[k];
                     }
                 }
                 JointKind::Revolute => {
-                    self.assembly[joint.dofs[0]] = asm;
+                    assembly[joint.dofs[0]] = asm;
                     displacement[asm] = q[joint.dofs[0]];
                 }
             }
@@ -201,12 +202,12 @@ impl World {
         mb.damping_mut().fill(0.0);
         for (d, dof) in model.dofs.iter().enumerate() {
             if model.joints[dof.joint].kind != JointKind::Free {
-                mb.damping_mut()[self.assembly[d]] = dof.damping;
+                mb.damping_mut()[assembly[d]] = dof.damping;
             }
         }
         for p in &model.passive_joints {
             let id = self.links[model.joints[model.dofs[p.dof].joint].child];
-            mb.damping_mut()[self.assembly[p.dof]] += p.damping;
+            mb.damping_mut()[assembly[p.dof]] += p.damping;
             mb.link_mut(id)
                 .expect("link exists")
                 .joint
@@ -217,38 +218,58 @@ impl World {
     }
 
     /// Applies a changed passive joint of `model` (index `p`) to the multibody's implicit spring and
-    /// damping; impulse joints read it from the model every step.
-    pub fn update_passive(&mut self, model: &Model, p: usize) {
+    /// damping, the damping chosen for angular velocity `qdot` (rad/s); impulse joints read it
+    /// from the model every step.
+    pub fn update_passive(&mut self, model: &Model, p: usize, qdot: f64) {
         if self.formulation != JointFormulation::Multibody {
             return;
         }
-        let pj = &model.passive_joints[p];
-        let id = self.links[model.joints[model.dofs[pj.dof].joint].child];
+        let dof = model.passive_joints[p].dof;
+        self.set_passive_damping(model, dof, qdot);
+        let stiffness: f64 = model
+            .passive_joints
+            .iter()
+            .filter(|q| q.dof == dof)
+            .map(|q| q.stiffness)
+            .sum();
+        let id = self.links[model.joints[model.dofs[dof].joint].child];
+        self.multibody_mut()
+            .link_mut(id)
+            .expect("link exists")
+            .joint
+            .set_spring(3, stiffness, model.passive_joints[p].rest_angle);
+    }
+
+    /// Sets the multibody's implicit damping of DoF `dof` to the DoF's own plus that of its
+    /// passive joints at angular velocity `qdot` (rad/s): called every step for a joint whose
+    /// damping depends on the direction of motion.
+    pub fn set_passive_damping(&mut self, model: &Model, dof: usize, qdot: f64) {
+        let passive: f64 = model
+            .passive_joints
+            .iter()
+            .filter(|q| q.dof == dof)
+            .map(|q| q.damping_at(qdot))
+            .sum();
+        let joint = &model.joints[model.dofs[dof].joint];
+        let offset = joint
+            .dofs
+            .iter()
+            .position(|&d| d == dof)
+            .expect("the joint's DoF");
+        let link = self.links[joint.child];
+        let mb = self.multibody_mut();
+        let asm = mb.link(link).expect("link exists").assembly_id() + offset;
+        mb.damping_mut()[asm] = model.dofs[dof].damping + passive;
+    }
+
+    fn multibody_mut(&mut self) -> &mut Multibody {
         let link = *self
             .multibody_joints
             .rigid_body_link(self.handles[0])
             .expect("root link");
-        let mb = self
-            .multibody_joints
+        self.multibody_joints
             .get_multibody_mut(link.multibody)
-            .expect("multibody");
-        let others: f64 = model
-            .passive_joints
-            .iter()
-            .filter(|q| q.dof == pj.dof)
-            .map(|q| q.damping)
-            .sum();
-        mb.damping_mut()[self.assembly[pj.dof]] = model.dofs[pj.dof].damping + others;
-        let stiffness: f64 = model
-            .passive_joints
-            .iter()
-            .filter(|q| q.dof == pj.dof)
-            .map(|q| q.stiffness)
-            .sum();
-        mb.link_mut(id)
-            .expect("link exists")
-            .joint
-            .set_spring(3, stiffness, pj.rest_angle);
+            .expect("multibody")
     }
 
     /// Reads every body's COM pose and twist (linear COM velocity, angular velocity; world) into
