@@ -384,6 +384,13 @@ fn a_hydraulic_damper_resists_only_its_own_direction() {
             lost(&extension_only)
         );
         let expected = c / (4.0 * i_hinge);
+        eprintln!(
+            "{formulation:?}: first half-swing keeps {:.4} (damped; analytic {half_swing:.4}) and {:.4} (undamped); decay {:.4} and {:.4}/s (analytic {expected:.4})",
+            lost(&flexion_only),
+            lost(&extension_only),
+            flexion_only.decay - undamped.decay,
+            extension_only.decay - undamped.decay
+        );
         for (which, swing) in [("flexion", &flexion_only), ("extension", &extension_only)] {
             let measured = swing.decay - undamped.decay;
             assert!(
