@@ -16,7 +16,6 @@ use crate::evaluate::Evaluator;
 use crate::objective::DivergenceSpec;
 use crate::scenario::Scenario;
 use crate::sim::steps_in;
-use crate::stability::{SAMPLE_PERIOD, TERM_NAME};
 use serde::{Deserialize, Serialize};
 
 /// Torque (Nm) of the default nudge: in the linear range at 0.125 ms (README, "Robustness").
@@ -139,15 +138,7 @@ pub fn check_balance(s: &Scenario, x: &[f64], until: f64) -> Result<BalanceCheck
             score.reason.unwrap_or_default()
         ));
     }
-    // The term counts 0 without two samples; a motion that ended before them has no rate.
-    let sampled = |d: &DivergenceSpec| score.simulated_time >= d.start_time + 2.0 * SAMPLE_PERIOD;
-    let rate = nudge.as_ref().filter(|d| sampled(d)).and_then(|_| {
-        score
-            .terms
-            .iter()
-            .find(|t| t.name == TERM_NAME)
-            .map(|t| t.value)
-    });
+    let rate = score.divergence_rate;
     let stand = stand_measures(&table, STANDING_PELVIS_HEIGHT)?;
     let last = |label: &str| column(&table, label).map(|c| c.last().copied().unwrap_or(0.0));
     let feet = |axis: &str| -> Result<f64, String> {

@@ -252,6 +252,7 @@ impl Evaluator {
             reason: Some(reason),
             friction_reversals: 0,
             also_scored: Vec::new(),
+            divergence_rate: None,
         };
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
             return failure(
@@ -332,6 +333,7 @@ impl Evaluator {
             let term = d.term();
             score.total += term.weighted;
             score.terms.push(term);
+            score.divergence_rate = d.rate();
         }
         score.friction_reversals = sim.friction_reversals();
         if !score.total.is_finite() {

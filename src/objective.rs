@@ -435,6 +435,11 @@ pub struct Score {
     /// than the list when the candidate was cut before the last.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub also_scored: Vec<f64>,
+    /// Growth rate (1/s) of the nudged twin's distance ([`crate::stability::Divergence::rate`])
+    /// where the scenario charges it and the motion lasted into the fit window long enough for
+    /// one; the `divergence` term counts 0 without it, so the term cannot tell "no rate" apart.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub divergence_rate: Option<f64>,
 }
 
 /// A resolved range term.
@@ -1107,6 +1112,7 @@ impl Measures {
                 reason: Some(reason),
                 friction_reversals: 0,
                 also_scored: Vec::new(),
+                divergence_rate: None,
             };
         }
         let s = &self.spec;
@@ -1215,6 +1221,7 @@ impl Measures {
             reason,
             friction_reversals: 0,
             also_scored: Vec::new(),
+            divergence_rate: None,
         }
     }
 }

@@ -86,6 +86,11 @@ pub struct Outcome {
     /// time in the unperturbed simulation; `None` if it never is while both are recorded (and
     /// for the reference itself).
     pub departs_at: Option<f64>,
+    /// Growth rate (1/s) of a nudged twin's distance where the scenario has the `divergence`
+    /// term (`objective.divergence`, weight 0 to measure without charging) and the simulation
+    /// sampled its window ([`Score::divergence_rate`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub divergence_rate: Option<f64>,
 }
 
 /// Distance (m) between a sample's pelvis and the reference's at which the sample has left the
@@ -140,6 +145,7 @@ pub fn outcome(
         standing_until: stand.standing.map(|(_, to)| to),
         foot_slide_mm: c.foot_slide.map(|d| d * 1e3),
         departs_at,
+        divergence_rate: score.divergence_rate,
     })
 }
 
@@ -207,6 +213,10 @@ pub struct SpreadSummary {
     pub departing: usize,
     /// Median time (s) at which those leave it; `None` if none does.
     pub median_departure: Option<f64>,
+    /// Median divergence rate (1/s) of the samples that have one ([`Outcome::divergence_rate`]);
+    /// `None` if none has.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub median_divergence_rate: Option<f64>,
 }
 
 /// One summary per spread, in the order of `spreads`, of the outcomes with that spread.
@@ -222,6 +232,8 @@ pub fn summarise(outcomes: &[Outcome], spreads: &[f64], duration: f64) -> Vec<Sp
             scores.sort_by(f64::total_cmp);
             let mut departures: Vec<f64> = of.iter().filter_map(|o| o.departs_at).collect();
             departures.sort_by(f64::total_cmp);
+            let mut rates: Vec<f64> = of.iter().filter_map(|o| o.divergence_rate).collect();
+            rates.sort_by(f64::total_cmp);
             SpreadSummary {
                 spread,
                 samples: of.len(),
@@ -237,6 +249,7 @@ pub fn summarise(outcomes: &[Outcome], spreads: &[f64], duration: f64) -> Vec<Sp
                 score_quantiles: [0.0, 0.25, 0.5, 0.75, 1.0].map(|q| quantile(&scores, q)),
                 departing: departures.len(),
                 median_departure: (!departures.is_empty()).then(|| quantile(&departures, 0.5)),
+                median_divergence_rate: (!rates.is_empty()).then(|| quantile(&rates, 0.5)),
             }
         })
         .collect()
@@ -246,12 +259,12 @@ pub fn summarise(outcomes: &[Outcome], spreads: &[f64], duration: f64) -> Vec<Sp
 pub fn csv(outcomes: &[Outcome]) -> String {
     let mut s = String::from(
         "spread,sample,score,meets_criteria,standing_until_s,departs_at_s,simulated_time_s,\
-         slide_r_mm,slide_l_mm,reason\n",
+         slide_r_mm,slide_l_mm,reason,divergence_rate_per_s\n",
     );
     for o in outcomes {
         let _ = writeln!(
             s,
-            "{:?},{},{:?},{},{},{},{:?},{:.3},{:.3},\"{}\"",
+            "{:?},{},{:?},{},{},{},{:?},{:.3},{:.3},\"{}\",{}",
             o.spread,
             o.sample,
             o.score,
@@ -261,7 +274,9 @@ pub fn csv(outcomes: &[Outcome]) -> String {
             o.simulated_time,
             o.foot_slide_mm[0],
             o.foot_slide_mm[1],
-            o.reason.as_deref().unwrap_or("").replace('"', "'")
+            o.reason.as_deref().unwrap_or("").replace('"', "'"),
+            o.divergence_rate
+                .map_or(String::new(), |r| format!("{r:?}"))
         );
     }
     s
@@ -324,20 +339,29 @@ pub struct Summary {
 /// The summary as the table `sts-opt robustness` prints.
 pub fn summary_text(s: &Summary) -> String {
     let r = &s.reference;
+    let rated = s.spreads.iter().any(|m| m.median_divergence_rate.is_some());
     let mut text = format!(
-        "unperturbed: score {:?}, criteria {}; {} parameters perturbed, seed {}\n\
+        "unperturbed: score {:?}, criteria {}{}; {} parameters perturbed, seed {}\n\
          spread     samples  meet criteria  standing at end  leave the motion (median s)  \
-         score min / q1 / median / q3 / max\n",
+         score min / q1 / median / q3 / max{}\n",
         r.score,
         if r.meets_criteria { "met" } else { "not met" },
+        r.divergence_rate
+            .map_or(String::new(), |r| format!(", divergence rate {r:.3}/s")),
         s.perturbed,
-        s.seed
+        s.seed,
+        if rated { "  median rate (1/s)" } else { "" }
     );
     for m in &s.spreads {
         let q = m.score_quantiles;
+        let rate = match (rated, m.median_divergence_rate) {
+            (false, _) => String::new(),
+            (true, Some(r)) => format!("  {r:.3}"),
+            (true, None) => "  —".to_string(),
+        };
         let _ = writeln!(
             text,
-            "{:<10} {:>7}  {:>13}  {:>15}  {:>27}  {:.2} / {:.2} / {:.2} / {:.2} / {:.2}",
+            "{:<10} {:>7}  {:>13}  {:>15}  {:>27}  {:.2} / {:.2} / {:.2} / {:.2} / {:.2}{rate}",
             format!("{}%", m.spread * 100.0),
             m.samples,
             m.meeting_criteria,

@@ -525,6 +525,7 @@ fn a_report_scored_on_several_models_says_whose_terms_it_lists() {
         reason: None,
         friction_reversals: 0,
         also_scored: vec![2.25],
+        divergence_rate: None,
     };
     let dir = common::Scratch::new("report-also");
     write_report(&dir, &m, &t, Some(&score), &[], &extras("test")).unwrap();
@@ -567,6 +568,8 @@ fn robustness_summaries_count_and_rank_the_samples_of_each_spread() {
             standing_until: Some(until),
             foot_slide_mm: [0.0; 2],
             departs_at: (!meets).then_some(until - 1.0),
+            // Measured in the reference and the 0.1 % spread only: a tenth of the score.
+            divergence_rate: (spread <= 0.001).then_some(score / 10.0),
         };
     let outcomes = [
         outcome(0.0, 0, 1.0, true, 5.5, 5.5),
@@ -584,16 +587,30 @@ fn robustness_summaries_count_and_rank_the_samples_of_each_spread() {
     );
     assert_eq!(s[0].score_quantiles, [2.0, 3.0, 4.0, 6.5, 9.0]);
     assert_eq!((s[0].departing, s[0].median_departure), (2, Some(3.75)));
+    assert_eq!(s[0].median_divergence_rate, Some(0.4));
     assert_eq!((s[1].samples, s[1].meeting_criteria), (1, 0));
     assert_eq!(s[1].score_quantiles, [30.0; 5]);
+    assert_eq!(s[1].median_divergence_rate, None);
     let csv = sts_opt::robustness::csv(&outcomes);
     assert_eq!(csv.lines().count(), 6);
+    let row = csv.lines().nth(4).unwrap();
     assert!(
-        csv.lines()
-            .nth(4)
-            .unwrap()
-            .starts_with("0.001,3,9.0,false,4.0,3.0,4.2,"),
+        row.starts_with("0.001,3,9.0,false,4.0,3.0,4.2,") && row.ends_with(",0.9"),
         "{csv}"
+    );
+    assert!(csv.lines().nth(5).unwrap().ends_with("\","), "{csv}");
+    let text = sts_opt::robustness::summary_text(&sts_opt::robustness::Summary {
+        perturbed: 3,
+        seed: 1,
+        reference: outcomes[0].clone(),
+        spreads: s,
+    });
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines[0].contains("divergence rate 0.100/s"), "{text}");
+    assert!(lines[1].ends_with("median rate (1/s)"), "{text}");
+    assert!(
+        lines[2].ends_with("  0.400") && lines[3].ends_with("  —"),
+        "{text}"
     );
 }
 

@@ -1767,6 +1767,33 @@ fn bound_prosthesis_parameters_reach_the_passive_joints() {
     assert_eq!(s.params.params[ankle].name, "prosthesis.ankle.rest_angle");
 }
 
+/// A score carries the nudged twin's growth rate only where the motion reached two samples of the
+/// fit window; the `divergence` term counts 0 either way, so only the score's rate tells.
+#[test]
+fn a_score_has_a_divergence_rate_only_when_the_window_was_sampled() {
+    let score = |duration: &str| {
+        let divergence = "objective.divergence=Some((nudge_time: 0.1, actuator: \"lumbar_extension\", \
+            torque: 0.001, start_time: 0.15, weight: 1))";
+        let s = quick("scenarios/baseline.ron", &[duration, divergence]);
+        let x = s.params.means();
+        Evaluator::new(s).evaluate(&x)
+    };
+    let term = |s: &sts_opt::objective::Score| {
+        s.terms
+            .iter()
+            .find(|t| t.name == sts_opt::stability::TERM_NAME)
+            .expect("the divergence term")
+            .value
+    };
+    let sampled = score("objective.duration=0.3");
+    let rate = sampled.divergence_rate.expect("16 samples, a rate");
+    assert_eq!(rate, term(&sampled));
+    assert_ne!(rate, 0.0);
+    let unsampled = score("objective.duration=0.155");
+    assert_eq!(unsampled.divergence_rate, None, "one sample, no rate");
+    assert_eq!(term(&unsampled), 0.0);
+}
+
 #[test]
 fn a_freed_flexion_damping_reaches_the_prosthetic_knee() {
     // `damping_decreasing` frees a hydraulic knee's flexion resistance apart from its extension

@@ -136,10 +136,12 @@ fn the_committed_stand_runs_away_from_a_nudge_and_falls_after_its_horizon() {
              torque: {torque}, start_time: 2.5, weight: 0))"
         )));
         let term = score.terms.iter().find(|t| t.name == TERM_NAME).unwrap();
+        assert_eq!(score.divergence_rate, Some(term.value));
         (term.value, score.total)
     };
     let unmeasured = evaluate(None);
     assert!(unmeasured.terms.iter().all(|t| t.name != TERM_NAME));
+    assert_eq!(unmeasured.divergence_rate, None);
     let (rate, total) = rate_and_total(1e-3);
     assert_eq!(total, unmeasured.total, "the twin changed the score");
     assert!(
