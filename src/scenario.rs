@@ -793,7 +793,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
         build_parameters(&spec, &model).map_err(|(needle, msg)| fail(&needle, msg))?;
     Measures::new(&spec.objective, &model).map_err(|e| fail("objective", e.to_string()))?;
     if let Some(d) = &spec.objective.divergence {
-        crate::stability::Divergence::<crate::reflex::ReflexController>::new(d, &model)
+        crate::stability::check_divergence(d, &model)
             .map_err(|e| fail("divergence", e.to_string()))?;
     }
     check_settings(&spec).map_err(|(needle, msg)| fail(&needle, msg))?;

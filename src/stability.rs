@@ -80,40 +80,47 @@ pub struct Divergence<C> {
     distance: Option<f64>,
 }
 
+/// Checks `spec` against `model` and returns the index of its actuator: the actuator must exist,
+/// the torque be finite and not zero, the window start no sooner than the nudge and end after it
+/// starts. Scenario loading calls it to refuse a bad spec before any simulation.
+pub fn check_divergence(spec: &DivergenceSpec, model: &Model) -> Result<usize, ObjectiveError> {
+    let problem = |what: String| Err(ObjectiveError(format!("divergence: {what}")));
+    let Some(actuator) = model
+        .dof_index(&spec.actuator)
+        .and_then(|d| model.actuators.iter().position(|a| a.dof == d))
+    else {
+        return problem(format!("no torque actuator on DoF `{}`", spec.actuator));
+    };
+    if !spec.torque.is_finite() || spec.torque == 0.0 {
+        return problem(format!(
+            "torque {} Nm nudges nothing (give a small non-zero torque)",
+            spec.torque
+        ));
+    }
+    let ordered = spec.nudge_time >= 0.0 && spec.start_time >= spec.nudge_time;
+    if !ordered {
+        return problem(format!(
+            "start_time {} s must not be before nudge_time {} s (≥ 0)",
+            spec.start_time, spec.nudge_time
+        ));
+    }
+    if let Some(end) = spec
+        .end_time
+        .filter(|&end| end.is_nan() || end <= spec.start_time)
+    {
+        return problem(format!(
+            "end_time {end} s must be after start_time {} s",
+            spec.start_time
+        ));
+    }
+    Ok(actuator)
+}
+
 impl<C: Controller + Clone> Divergence<C> {
-    /// Resolves `spec` against `model` (whose time step sets the nudge's step, the first at the
-    /// earliest): the actuator must exist, the torque be finite and not zero, and the window
-    /// start no sooner than the nudge.
+    /// Resolves `spec` against `model` ([`check_divergence`]; the model's time step sets the
+    /// nudge's step, the first at the earliest).
     pub fn new(spec: &DivergenceSpec, model: &Model) -> Result<Self, ObjectiveError> {
-        let problem = |what: String| Err(ObjectiveError(format!("divergence: {what}")));
-        let Some(actuator) = model
-            .dof_index(&spec.actuator)
-            .and_then(|d| model.actuators.iter().position(|a| a.dof == d))
-        else {
-            return problem(format!("no torque actuator on DoF `{}`", spec.actuator));
-        };
-        if !spec.torque.is_finite() || spec.torque == 0.0 {
-            return problem(format!(
-                "torque {} Nm nudges nothing (give a small non-zero torque)",
-                spec.torque
-            ));
-        }
-        let ordered = spec.nudge_time >= 0.0 && spec.start_time >= spec.nudge_time;
-        if !ordered {
-            return problem(format!(
-                "start_time {} s must not be before nudge_time {} s (≥ 0)",
-                spec.start_time, spec.nudge_time
-            ));
-        }
-        if let Some(end) = spec
-            .end_time
-            .filter(|&end| end.is_nan() || end <= spec.start_time)
-        {
-            return problem(format!(
-                "end_time {end} s must be after start_time {} s",
-                spec.start_time
-            ));
-        }
+        let actuator = check_divergence(spec, model)?;
         let dt = model.time_step;
         Ok(Self {
             spec: spec.clone(),
