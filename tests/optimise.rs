@@ -1799,10 +1799,15 @@ fn a_freed_flexion_damping_reaches_the_prosthetic_knee() {
     // `damping_decreasing` frees a hydraulic knee's flexion resistance apart from its extension
     // resistance: the parameter reaches the model, and the simulated joint's torque uses the
     // damping of the direction it moves in: τ = −k·(q − q0) − c(q̇)·q̇.
-    let prosthesis = "prosthesis=[(name: \"knee\", dof: \"knee_angle_l\", stiffness: (0.1, 0.02, 0, 5), \
-        damping: (0.02, 0.01, 0, 2), damping_decreasing: Some((2, 0.1, 0, 10))), (name: \"ankle\", \
-        dof: \"ankle_angle_l\", stiffness: (0.2, 0.1, 0, 5), damping: (0.1, 0.01, 0, 2))]";
-    let s = quick("scenarios/prosthesis.ron", &[prosthesis]);
+    let prosthesis = |flexion: &str| {
+        format!(
+            "prosthesis=[(name: \"knee\", dof: \"knee_angle_l\", stiffness: (0.1, 0.02, 0, 5), \
+             damping: (0.02, 0.01, 0, 2){flexion}), (name: \"ankle\", dof: \"ankle_angle_l\", \
+             stiffness: (0.2, 0.1, 0, 5), damping: (0.1, 0.01, 0, 2))]"
+        )
+    };
+    let hydraulic = prosthesis(", damping_decreasing: Some((2, 0.1, 0, 10))");
+    let s = quick("scenarios/prosthesis.ron", &[&hydraulic]);
     let b = s.prosthesis[0];
     let i = b
         .damping_decreasing
@@ -1838,6 +1843,17 @@ fn a_freed_flexion_damping_reaches_the_prosthetic_knee() {
         directions[usize::from(qd < 0.0)] |= qd.abs() > 1e-3;
     }
     assert_eq!(directions, [true, true], "the knee moved both ways");
+    // Its two dampings equal, the hydraulic knee is the symmetric one bit for bit.
+    let symmetric = quick("scenarios/prosthesis.ron", &[&prosthesis("")]);
+    let mut y = symmetric.params.means();
+    let symmetric_knee = symmetric.prosthesis[0];
+    y[symmetric_knee.damping] = x[b.damping];
+    let mut x_equal = x.clone();
+    x_equal[i] = x[b.damping];
+    assert_eq!(
+        Evaluator::new(s).evaluate(&x_equal),
+        Evaluator::new(symmetric).evaluate(&y)
+    );
 }
 
 #[test]
