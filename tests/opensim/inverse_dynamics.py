@@ -11,11 +11,7 @@ the tolerance, 2 when OpenSim is missing.
 import json
 import sys
 
-try:
-    import opensim as osim
-except ImportError as e:  # say so loudly: the test must not pass silently
-    print(f"OPENSIM NOT AVAILABLE: {e}. Install it with `pip install opensim`.", file=sys.stderr)
-    sys.exit(2)
+from require_opensim import opensim as osim
 
 model_path, loads_path, frames_path = sys.argv[1:4]
 data = json.load(open(frames_path))

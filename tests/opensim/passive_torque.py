@@ -7,11 +7,7 @@ Exits non-zero, printing every mismatch beyond 1e-9 Nm (relative to 1 Nm), if Op
 import json
 import sys
 
-try:
-    import opensim as osim
-except ImportError as e:  # say so loudly: the test must not pass silently
-    print(f"OPENSIM NOT AVAILABLE: {e}. Install it with `pip install opensim`.", file=sys.stderr)
-    sys.exit(2)
+from require_opensim import opensim as osim
 
 model_path, expected_path = sys.argv[1], sys.argv[2]
 cases = json.load(open(expected_path))
