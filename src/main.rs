@@ -269,7 +269,8 @@ enum Command {
     /// Write the model as an OpenSim 4 .osim file (bodies, CustomJoints with our DoF names, axes,
     /// order and ranges, Millard2012EquilibriumMuscles, contact spheres and ground half-space,
     /// actuators, dampers and prosthetic spring–dampers). With --par, prosthetic stiffness and
-    /// damping come from the file (names prosthesis.<joint>.stiffness/damping, per degree),
+    /// damping come from the file (names prosthesis.<joint>.stiffness/damping, per degree, and
+    /// .rest_angle and a hydraulic joint's .damping_decreasing where the scenario frees them),
     /// read against the scenario as `eval` reads it (names missing from the file take the
     /// scenario's means, with a warning) and converted as a simulation converts them.
     ExportOsim {
