@@ -281,16 +281,16 @@ fn multibody_readout_matches_the_reference_kinematics() {
     }
 }
 
-/// The spring hinge's swing over 5 s with damping `damping_nms_per_deg`, or that only while the
-/// angle increases and `damping_decreasing` (Nm·s/deg) while it decreases: its period (s),
-/// amplitude decay rate (1/s) and first trough (rad; released at +0.2 rad, so the first
-/// half-swing is a decreasing one).
+/// How the spring hinge swings: its period (s), amplitude decay rate (1/s) and first trough (rad;
+/// released at +0.2 rad, so the first half-swing is a decreasing one).
 struct Swing {
     period: f64,
     decay: f64,
     first_trough: f64,
 }
 
+/// The spring hinge's swing over 5 s with damping `damping_nms_per_deg`, or that only while the
+/// angle increases and `damping_decreasing` (Nm·s/deg) while it decreases.
 fn oscillate(
     damping_nms_per_deg: f64,
     damping_decreasing: Option<f64>,

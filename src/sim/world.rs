@@ -173,8 +173,9 @@ impl World {
             .expect("multibody exists");
         let mut displacement = vec![0.0; mb.ndofs()];
         // Offset of each model DoF in the generalised velocity, as built: rapier renumbers them
-        // once a fixed root's six DoFs are dropped (a test rig hinged to the ground), so later
-        // changes read the link's offset afresh ([`Self::set_passive_damping`]).
+        // once a fixed root's six DoFs are dropped (a test rig hinged to the ground), so the
+        // passive joints' springs and dampings, set now and changed later, read the link's offset
+        // afresh ([`Self::update_passive`]).
         let mut assembly = vec![0; model.dofs.len()];
         for (j, joint) in model.joints.iter().enumerate() {
             let lk = mb.link(self.links[joint.child]).expect("link exists");
@@ -205,16 +206,11 @@ impl World {
                 mb.damping_mut()[assembly[d]] = dof.damping;
             }
         }
-        for p in &model.passive_joints {
-            let id = self.links[model.joints[model.dofs[p.dof].joint].child];
-            mb.damping_mut()[assembly[p.dof]] += p.damping;
-            mb.link_mut(id)
-                .expect("link exists")
-                .joint
-                .set_spring(3, p.stiffness, p.rest_angle);
-        }
         mb.forward_kinematics(&self.bodies, true);
         mb.update_rigid_bodies(&mut self.bodies, true);
+        for p in 0..model.passive_joints.len() {
+            self.update_passive(model, p, 0.0);
+        }
     }
 
     /// Applies a changed passive joint of `model` (index `p`) to the multibody's implicit spring and
