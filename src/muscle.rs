@@ -145,11 +145,20 @@ impl MuscleParams {
     /// moves.
     pub fn static_force(&self, a: f64, l_mtu: f64) -> f64 {
         let l_ce = MuscleState::equilibrium(self, a, l_mtu).fibre_length;
-        if self.rigid_tendon {
-            (self.fibre_force(a, l_ce, 0.0).0 * self.cos_pennation(l_ce)).max(0.0)
+        self.mtu_force(a, l_mtu, l_ce, 0.0).0
+    }
+
+    /// The force the MTU pulls with (N) and the fibre's active force (N) at MTU length `l_mtu`
+    /// (m), fibre length `l_ce` (m) and fibre velocity `v_ce` (m/s): a rigid tendon transmits the
+    /// fibre force along the line of pull (never pushing), an elastic one its own force.
+    fn mtu_force(&self, a: f64, l_mtu: f64, l_ce: f64, v_ce: f64) -> (f64, f64) {
+        let (fibre, active) = self.fibre_force(a, l_ce, v_ce);
+        let force = if self.rigid_tendon {
+            (fibre * self.cos_pennation(l_ce)).max(0.0)
         } else {
             self.tendon_force_at(l_mtu, l_ce)
-        }
+        };
+        (force, active)
     }
 
     /// Fibre length (m) whose tendon force balances the fibre force, with fibre velocity given as
@@ -264,19 +273,15 @@ impl MuscleState {
         self.activation = activation_step(self.activation, u, dt, md);
         let a = self.activation;
         let l_end = l_mtu + v_mtu * dt;
-        let (l_ce, v_ce, force, active) = if p.rigid_tendon {
+        let (l_ce, v_ce) = if p.rigid_tendon {
             let l_ce = rigid_fibre_length(p, l_end);
-            let cos = p.cos_pennation(l_ce);
-            let v_ce = v_mtu * cos;
-            let (f_m, active) = p.fibre_force(a, l_ce, v_ce);
-            (l_ce, v_ce, (f_m * cos).max(0.0), active)
+            (l_ce, v_mtu * p.cos_pennation(l_ce))
         } else {
             let previous = self.fibre_length;
             let l_ce = p.equilibrium_length(a, l_end, Some(previous), |l| (l - previous) / dt);
-            let v_ce = (l_ce - previous) / dt;
-            let (_, active) = p.fibre_force(a, l_ce, v_ce);
-            (l_ce, v_ce, p.tendon_force_at(l_end, l_ce), active)
+            (l_ce, (l_ce - previous) / dt)
         };
+        let (force, active) = p.mtu_force(a, l_end, l_ce, v_ce);
         self.fibre_length = l_ce;
         MuscleOutput {
             excitation: u,
