@@ -3,7 +3,8 @@
 //! over 0–5 s (the prosthesis model at half its time step too), and continuation steps 3, 12, 17,
 //! 22, 25, 27, 28, 36 and 39 reproduce and stand (step 29 reproduces its mean), and step 114h
 //! reproduces with its lifted foot striking the chair; step 120 reproduces and keeps the
-//! prosthetic foot down longer than step 117.
+//! prosthetic foot down longer than step 117. The steps are logged in
+//! `results/prosthesis/continuation/README.md` ("the continuation log" below).
 
 mod common;
 
@@ -276,7 +277,8 @@ fn assert_stands(series: &impl Fn(&str) -> Vec<f64>, pelvis: Hold, knee: Hold, f
 }
 
 /// Step 12 (the standing phase, without the left knee and ankle muscles): upright from 2 to 4 s
-/// with the prosthetic knee straight and both feet loaded (its last second drifts, see README).
+/// with the prosthetic knee straight and both feet loaded (its last second drifts, see the
+/// continuation log).
 #[test]
 fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
     assert_stands(
@@ -301,7 +303,7 @@ fn continuation_step_12_reproduces_and_stands_on_a_straight_prosthetic_knee() {
 
 /// Step 17 (hamstrings_l re-attached to the femur, standing searched on step 16's rise): upright
 /// on a straight prosthetic knee with both feet loaded from 2.2 to 3.9 s (it sinks after 4.2 s,
-/// see README).
+/// see the continuation log).
 #[test]
 fn continuation_step_17_reproduces_and_stands_with_the_hamstrings_reattached() {
     assert_stands(
@@ -326,7 +328,8 @@ fn continuation_step_17_reproduces_and_stands_with_the_hamstrings_reattached() {
 
 /// Step 22 (rect_fem_l's knee moment arm at 82 %, standing searched at dt 0.125 ms, where the
 /// capsule foot does not chatter): upright on a straight prosthetic knee with both feet loaded
-/// from 2.4 to 4.4 s; it sinks in the last half second and is given up at 4.999 s (README).
+/// from 2.4 to 4.4 s; it sinks in the last half second and is given up at 4.999 s (the
+/// continuation log).
 #[test]
 fn continuation_step_22_reproduces_and_stands_at_the_finer_time_step() {
     assert_stands(
@@ -354,7 +357,7 @@ fn continuation_step_22_reproduces_and_stands_at_the_finer_time_step() {
 
 /// Step 25 (rect_fem_l's knee moment arm at 59 %, 0.0189 m, searched with the diagonal
 /// covariance): upright on two straight knees with both feet loaded from 2.1 to 3.5 s; then the
-/// pelvis tilts forward and it falls, given up at 4.143 s (README).
+/// pelvis tilts forward and it falls, given up at 4.143 s (the continuation log).
 #[test]
 fn continuation_step_25_reproduces_and_stands_with_half_the_rect_fem_offset() {
     assert_stands(
@@ -382,7 +385,7 @@ fn continuation_step_25_reproduces_and_stands_with_half_the_rect_fem_offset() {
 
 /// Step 27 (rect_fem_l's knee moment arm at 53 %, 0.0169 m, phase 3 searched at half its stds):
 /// it stays up for the whole 5 s, upright on a straight prosthetic knee with both feet loaded
-/// from 2.2 s to the end (README).
+/// from 2.2 s to the end (the continuation log).
 #[test]
 fn continuation_step_27_reproduces_and_stands_to_the_end() {
     assert_stands(
@@ -407,7 +410,7 @@ fn continuation_step_27_reproduces_and_stands_to_the_end() {
 
 /// Step 28 (rect_fem_l's knee moment arm at 46 %, 0.0148 m): upright on a straight prosthetic
 /// knee with both feet loaded from 2.1 to 4.4 s; then it falls backward, given up at 4.882 s
-/// (README).
+/// (the continuation log).
 #[test]
 fn continuation_step_28_reproduces_and_stands_with_three_eighths_of_the_rect_fem_offset() {
     assert_stands(
@@ -435,7 +438,7 @@ fn continuation_step_28_reproduces_and_stands_with_three_eighths_of_the_rect_fem
 
 /// Step 29 (scored as the mean over rect_fem_l's offset at 25 % and at 31.25 %, stopped): its
 /// committed best reproduces the mean bit for bit; on its own model (25 %) it falls, given up at
-/// 2.921 s (its standing is on the 31.25 % model, README).
+/// 2.921 s (its standing is on the 31.25 % model, the continuation log).
 #[test]
 fn continuation_step_29_reproduces_its_mean_over_two_models() {
     let series = replay_step(
@@ -449,7 +452,8 @@ fn continuation_step_29_reproduces_its_mean_over_two_models() {
 
 /// Step 36 (the myodesis: rect_fem_l and hamstrings_l both end on the distal femur, with the
 /// slack lengths that keep their seated fibre lengths): upright on two straight knees with both
-/// feet loaded from 2.0 to 3.2 s; then it falls backward, given up at 4.059 s (README).
+/// feet loaded from 2.0 to 3.2 s; then it falls backward, given up at 4.059 s (the continuation
+/// log).
 #[test]
 fn continuation_step_36_reproduces_and_stands_with_the_myodesis() {
     assert_stands(
@@ -477,7 +481,7 @@ fn continuation_step_36_reproduces_and_stands_with_the_myodesis() {
 
 /// Step 39 (the myodesis with the re-attached tendons a quarter of the way to the thesis's slack
 /// lengths): upright on two straight knees with both feet loaded from 2.1 to 4.0 s, the intact
-/// leg carrying more; then it falls to the intact side, given up at 4.995 s (README).
+/// leg carrying more; then it falls to the intact side, given up at 4.995 s (the continuation log).
 #[test]
 fn continuation_step_39_reproduces_and_stands_a_quarter_of_the_way_to_the_thesis_slacks() {
     assert_stands(
@@ -503,9 +507,10 @@ fn continuation_step_39_reproduces_and_stands_a_quarter_of_the_way_to_the_thesis
     );
 }
 
-/// Step 114h (README): the lifted prosthetic foot, swung back under the chair, strikes the
-/// seat's underside at about 2.47 s. The trajectory records that force as the chair's part of
-/// the foot's (about -143 N, pointing down), and the foot's ground load stays at or above zero.
+/// Step 114h (the continuation log): the lifted prosthetic foot, swung back under the chair,
+/// strikes the seat's underside at about 2.47 s. The trajectory records that force as the
+/// chair's part of the foot's (about -143 N, pointing down), and the foot's ground load stays at
+/// or above zero.
 #[test]
 fn continuation_step_114h_reproduces_and_its_foot_strikes_the_chair_not_the_ground() {
     let trajectory = replay_table(
