@@ -208,8 +208,9 @@ pub struct PassiveJointFit {
 /// Least-squares fit of τ = −k (q − q₀) − c q̇ to each passive joint's recorded torque
 /// (`<dof>.passive_torque`; rest angle q₀ from the model): the stiffness and damping the
 /// trajectory was simulated with, read back from the motion rather than from a parameter file.
-/// A joint whose model damps the two directions differently gets a damping for each
-/// ([`fit_two_dampings`]). A joint that did not move enough to separate them is left out.
+/// A joint whose model damps the two directions differently gets a damping for each, c while
+/// q̇ ≥ 0 and another while q̇ < 0. A joint that did not move enough to separate them (or, with
+/// two dampings, did not move both ways) is left out.
 pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFit>, String> {
     let mut fits = Vec::new();
     for pj in &model.passive_joints {
@@ -217,64 +218,57 @@ pub fn passive_joint_fits(model: &Model, t: &Table) -> Result<Vec<PassiveJointFi
         let tau = column(t, &format!("{name}.passive_torque"))?;
         let q = column(t, name)?;
         let qd = column(t, &format!("{name}_speed"))?;
-        if pj.damping_decreasing.is_some() {
-            if let Some([k, c, c_decreasing]) = fit_two_dampings(&tau, &q, &qd, pj.rest_angle) {
-                fits.push(PassiveJointFit {
-                    dof: name.clone(),
-                    stiffness: k,
-                    damping: c,
-                    damping_decreasing: Some(c_decreasing),
-                    rest_angle: pj.rest_angle,
-                });
-            }
-            continue;
+        let spring = |i: usize| -(q[i] - pj.rest_angle);
+        let fit = if pj.damping_decreasing.is_some() {
+            least_squares(&tau, |i| {
+                let (increasing, decreasing) = if qd[i] >= 0.0 {
+                    (-qd[i], 0.0)
+                } else {
+                    (0.0, -qd[i])
+                };
+                [spring(i), increasing, decreasing]
+            })
+            .map(|[k, c, c_decreasing]| (k, c, Some(c_decreasing)))
+        } else {
+            least_squares(&tau, |i| [spring(i), -qd[i]]).map(|[k, c]| (k, c, None))
+        };
+        if let Some((stiffness, damping, damping_decreasing)) = fit {
+            fits.push(PassiveJointFit {
+                dof: name.clone(),
+                stiffness,
+                damping,
+                damping_decreasing,
+                rest_angle: pj.rest_angle,
+            });
         }
-        let (mut aa, mut ab, mut bb, mut at, mut bt) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for i in 0..tau.len() {
-            let (a, b) = (-(q[i] - pj.rest_angle), -qd[i]);
-            aa += a * a;
-            ab += a * b;
-            bb += b * b;
-            at += a * tau[i];
-            bt += b * tau[i];
-        }
-        let det = aa * bb - ab * ab;
-        if det <= 1e-9 * aa * bb {
-            continue;
-        }
-        fits.push(PassiveJointFit {
-            dof: name.clone(),
-            stiffness: (at * bb - bt * ab) / det,
-            damping: (bt * aa - at * ab) / det,
-            damping_decreasing: None,
-            rest_angle: pj.rest_angle,
-        });
     }
     Ok(fits)
 }
 
-/// Least-squares fit of τ = −k (q − q₀) − c q̇ with c one value while q̇ ≥ 0 and another while
-/// q̇ < 0: `[k, c, c_decreasing]` (Nm/rad, Nm·s/rad), or `None` where the motion does not
-/// separate them (no motion in one direction).
-fn fit_two_dampings(tau: &[f64], q: &[f64], qd: &[f64], rest_angle: f64) -> Option<[f64; 3]> {
-    use rapier3d_f64::na::{Matrix3, Vector3};
-    let (mut normal, mut rhs) = (Matrix3::zeros(), Vector3::zeros());
-    for i in 0..tau.len() {
-        let increasing = qd[i] >= 0.0;
-        let r = Vector3::new(
-            -(q[i] - rest_angle),
-            if increasing { -qd[i] } else { 0.0 },
-            if increasing { 0.0 } else { -qd[i] },
-        );
-        normal += r * r.transpose();
-        rhs += r * tau[i];
+/// The coefficients x minimising Σᵢ (yᵢ − regressors(i)·x)², from the normal equations; `None`
+/// where they are singular (a determinant below 1e-9 of their diagonal's product: the columns
+/// cannot be told apart).
+fn least_squares<const N: usize>(
+    y: &[f64],
+    regressors: impl Fn(usize) -> [f64; N],
+) -> Option<[f64; N]> {
+    use rapier3d_f64::na::{DMatrix, DVector};
+    let mut normal = DMatrix::<f64>::zeros(N, N);
+    let mut rhs = DVector::<f64>::zeros(N);
+    for (i, &yi) in y.iter().enumerate() {
+        let r = regressors(i);
+        for j in 0..N {
+            for k in 0..N {
+                normal[(j, k)] += r[j] * r[k];
+            }
+            rhs[j] += r[j] * yi;
+        }
     }
-    let scale = normal[(0, 0)] * normal[(1, 1)] * normal[(2, 2)];
-    if normal.determinant().abs() <= 1e-9 * scale {
+    if normal.determinant().abs() <= 1e-9 * normal.diagonal().product() {
         return None;
     }
     let x = normal.lu().solve(&rhs)?;
-    Some([x[0], x[1], x[2]])
+    Some(std::array::from_fn(|j| x[j]))
 }
 
 /// Pelvis height (m) that counts as standing: the baseline criterion "pelvis at 0.88 m by 1.5 s".
