@@ -5,7 +5,7 @@
 //! Normalised quantities: fibre length l = l_CE/l_opt, fibre velocity v = v_CE/(v_max·l_opt)
 //! (lengthening positive), tendon strain ε = (l_T − l_slack)/l_slack, forces as fractions of F_max.
 
-use crate::model::{Muscle, MuscleDynamics};
+use crate::model::{FibreSolver, Muscle, MuscleDynamics};
 
 /// Normalised tendon force F_T/F_max at strain ε: 260.972·ε² + 7.9706·ε for ε > 0, else 0.
 pub fn tendon_force(strain: f64) -> f64 {
@@ -44,6 +44,46 @@ pub fn passive_force_length(l: f64) -> f64 {
     if l > 1.0 {
         let x = l - 1.0;
         (1.08027 * x + 1.27368) * x * x
+    } else {
+        0.0
+    }
+}
+
+/// d f_T / d ε of [`tendon_force`].
+fn tendon_force_slope(strain: f64) -> f64 {
+    if strain > 0.0 {
+        2.0 * 260.972 * strain + 7.9706
+    } else {
+        0.0
+    }
+}
+
+/// d f_L / d l of [`active_force_length`].
+fn active_force_length_slope(l: f64) -> f64 {
+    if l > 0.46899 && l < 1.80528 {
+        let x = l - 1.0;
+        (4.5 * x - 5.5) * x
+    } else {
+        0.0
+    }
+}
+
+/// d f_V / d v of [`force_velocity`].
+fn force_velocity_slope(v: f64) -> f64 {
+    if v <= -1.0 {
+        0.0
+    } else if v < 0.0 {
+        0.227 * 1.227 / ((0.227 - v) * (0.227 - v))
+    } else {
+        (1.6 * 0.110 - 0.110) / ((0.110 + v) * (0.110 + v))
+    }
+}
+
+/// d f_P / d l of [`passive_force_length`].
+fn passive_force_length_slope(l: f64) -> f64 {
+    if l > 1.0 {
+        let x = l - 1.0;
+        (3.0 * 1.08027 * x + 2.0 * 1.27368) * x
     } else {
         0.0
     }
@@ -96,6 +136,8 @@ pub struct MuscleParams {
     pub damping: f64,
     /// Rigid tendon.
     pub rigid_tendon: bool,
+    /// How [`MuscleState::step`] finds an elastic-tendon fibre length.
+    pub fibre_solver: FibreSolver,
 }
 
 impl MuscleParams {
@@ -110,6 +152,7 @@ impl MuscleParams {
             damping: md.fibre_damping,
             rigid_tendon: m.tendon_slack_length
                 < md.rigid_tendon_below_ratio * m.optimal_fibre_length,
+            fibre_solver: FibreSolver::Bracketed,
         }
     }
 
@@ -159,6 +202,42 @@ impl MuscleParams {
             self.tendon_force_at(l_mtu, l_ce)
         };
         (force, active)
+    }
+
+    /// Backward-Euler fibre length (m) at MTU length `l_mtu` (m) and activation `a` by
+    /// `iterations` Newton steps on the force balance F_T(l) = F_M(l, (l − l_prev)/dt)·cos α(l),
+    /// starting from the previous length `previous` (m), with the analytic slope and every iterate
+    /// kept inside the feasible fibre lengths.
+    fn newton_length(&self, a: f64, l_mtu: f64, previous: f64, dt: f64, iterations: usize) -> f64 {
+        let min = self.min_fibre_length();
+        let max = (l_mtu * l_mtu + self.fibre_height * self.fibre_height)
+            .sqrt()
+            .max(min * 1.001);
+        let (lo, vs, h2) = (
+            self.optimal_length,
+            self.velocity_scale,
+            self.fibre_height * self.fibre_height,
+        );
+        let mut l = previous.clamp(min, max);
+        for _ in 0..iterations {
+            let cos = self.cos_pennation(l);
+            let strain = (l_mtu - l * cos - self.slack_length) / self.slack_length;
+            let (norm_l, norm_v) = (l / lo, (l - previous) / (dt * vs));
+            let (f_l, f_v) = (active_force_length(norm_l), force_velocity(norm_v));
+            let fibre = a * f_l * f_v + passive_force_length(norm_l) + self.damping * norm_v;
+            let residual = tendon_force(strain) - fibre * cos;
+            let tendon_slope = -tendon_force_slope(strain) / (self.slack_length * cos);
+            let fibre_slope = a * active_force_length_slope(norm_l) * f_v / lo
+                + a * f_l * force_velocity_slope(norm_v) / (dt * vs)
+                + passive_force_length_slope(norm_l) / lo
+                + self.damping / (dt * vs);
+            let slope = tendon_slope - fibre_slope * cos - fibre * h2 / (l * l * l * cos);
+            if slope >= 0.0 || !slope.is_finite() {
+                break;
+            }
+            l = (l - residual / slope).clamp(min, max);
+        }
+        l
     }
 
     /// Fibre length (m) whose tendon force balances the fibre force, with fibre velocity given as
@@ -278,7 +357,14 @@ impl MuscleState {
             (l_ce, v_mtu * p.cos_pennation(l_ce))
         } else {
             let previous = self.fibre_length;
-            let l_ce = p.equilibrium_length(a, l_end, Some(previous), |l| (l - previous) / dt);
+            let l_ce = match p.fibre_solver {
+                FibreSolver::Bracketed => {
+                    p.equilibrium_length(a, l_end, Some(previous), |l| (l - previous) / dt)
+                }
+                FibreSolver::Newton { iterations } => {
+                    p.newton_length(a, l_end, previous, dt, iterations)
+                }
+            };
             (l_ce, (l_ce - previous) / dt)
         };
         let (force, active) = p.mtu_force(a, l_end, l_ce, v_ce);

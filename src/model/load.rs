@@ -505,6 +505,15 @@ fn expand_mirrors(d: &mut Draft, sources: &Sources, errors: &mut Vec<Diagnostic>
 /// patches (a test variant of one adds more); deeper is taken for a patch that names itself.
 pub const MAX_PATCH_DEPTH: usize = 32;
 
+/// Shortest accepted time step (s): below it a rise costs millions of steps.
+pub const MIN_TIME_STEP: f64 = 1e-5;
+
+/// Longest accepted time step (s): stiff contacts and short-tendon muscles need at most this.
+pub const MAX_TIME_STEP: f64 = 5e-3;
+
+/// Most rapier solver substeps per step.
+pub const MAX_SUBSTEPS: usize = 64;
+
 fn load_draft(path: &Path, sources: &mut Sources, depth: usize) -> Result<Draft, Vec<Diagnostic>> {
     let (file, idx) = parse_file(path, sources)?;
     let mut errors = Vec::new();
@@ -705,6 +714,8 @@ fn apply_patch(
         || new.substeps.is_some()
         || new.joints.is_some()
         || new.friction.is_some()
+        || new.dynamics.is_some()
+        || new.fibre.is_some()
     {
         d.integration = sources.field(top, "integration");
     }
@@ -712,6 +723,8 @@ fn apply_patch(
     int.substeps = new.substeps.unwrap_or(int.substeps);
     int.joints = new.joints.unwrap_or(int.joints);
     int.friction = new.friction.unwrap_or(int.friction);
+    int.dynamics = new.dynamics.unwrap_or(int.dynamics);
+    int.fibre = new.fibre.unwrap_or(int.fibre);
     if let Some(v_t) = patch.friction_transition_velocity {
         d.spec.environment.friction_transition_velocity = v_t;
         d.environment = top;
@@ -1264,31 +1277,42 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         );
     }
     let int_at = d.integration;
-    if c.positive(
-        int_at,
-        "time_step",
-        "integration",
-        s.integration.time_step,
-        "s",
-    ) && s.integration.time_step > 0.01
-    {
+    let dt = s.integration.time_step;
+    if !(MIN_TIME_STEP..=MAX_TIME_STEP).contains(&dt) {
         c.error(sources.field(int_at, "time_step"), format!(
-            "integration: `time_step` {} s is too long for stiff contacts and muscles; use at most 0.01 s (1e-3 recommended)",
-            s.integration.time_step
+            "integration: `time_step` must be between {MIN_TIME_STEP} and {MAX_TIME_STEP} s (1e-3 recommended), found {dt}"
         ));
     }
-    if s.integration.friction == crate::model::FrictionIntegration::Implicit
-        && s.integration.joints != crate::model::JointFormulation::Multibody
+    use crate::model::{Dynamics, FibreSolver, FrictionIntegration, JointFormulation};
+    if s.integration.dynamics == Dynamics::Crba && s.integration.joints != JointFormulation::Multibody {
+        c.error(
+            sources.field(int_at, "dynamics"),
+            "integration: `dynamics: Crba` needs `joints: Multibody` (it works on the multibody's tree)".into(),
+        );
+    }
+    if s.integration.friction == FrictionIntegration::Implicit
+        && s.integration.dynamics != Dynamics::Crba
     {
         c.error(
             sources.field(int_at, "friction"),
-            "integration: `friction: Implicit` needs `joints: Multibody` (it uses the multibody's mass matrix)".into(),
+            "integration: `friction: Implicit` needs `dynamics: Crba` (it is solved inside that step)".into(),
         );
     }
-    if s.integration.substeps == 0 {
+    if !(1..=MAX_SUBSTEPS).contains(&s.integration.substeps) {
         c.error(
             sources.field(int_at, "substeps"),
-            "integration: `substeps` must be at least 1".into(),
+            format!(
+                "integration: `substeps` must be between 1 and {MAX_SUBSTEPS}, found {}",
+                s.integration.substeps
+            ),
+        );
+    }
+    if let FibreSolver::Newton { iterations } = s.integration.fibre
+        && !(1..=10).contains(&iterations)
+    {
+        c.error(
+            sources.field(int_at, "fibre"),
+            format!("integration: `fibre: Newton(iterations: ..)` must be between 1 and 10, found {iterations}"),
         );
     }
     let md_at = sources.field(d.top, "muscle_dynamics");
@@ -1378,6 +1402,8 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         substeps: s.integration.substeps,
         joint_formulation: s.integration.joints,
         friction_integration: s.integration.friction,
+        dynamics: s.integration.dynamics,
+        fibre_solver: s.integration.fibre,
         settle,
     };
     let mut warnings = c.warnings;

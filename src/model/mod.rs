@@ -9,7 +9,7 @@ pub mod load;
 pub mod spec;
 
 use rapier3d_f64::na::Vector3;
-pub use spec::{FrictionIntegration, JointFormulation};
+pub use spec::{Dynamics, FibreSolver, FrictionIntegration, JointFormulation};
 
 /// A rigid body with its frame at its centre of mass.
 #[derive(Debug, Clone)]
@@ -260,8 +260,12 @@ pub struct Model {
     pub substeps: usize,
     /// Joint formulation in rapier.
     pub joint_formulation: JointFormulation,
-    /// Friction integration (implicit needs the multibody formulation).
+    /// Friction integration (implicit needs the Crba dynamics).
     pub friction_integration: FrictionIntegration,
+    /// Who computes the skeleton's dynamics.
+    pub dynamics: Dynamics,
+    /// How elastic-tendon fibre lengths are solved.
+    pub fibre_solver: FibreSolver,
     /// Settling: DoF index, search interval (m) and load fraction.
     pub settle: Option<(usize, (f64, f64), f64)>,
 }

@@ -363,15 +363,41 @@ pub enum JointFormulation {
 /// How the contacts' friction force enters a time step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 pub enum FrictionIntegration {
-    /// The Hollars force of the step's start velocity (methods §2 as written). Needs a short
-    /// step: a loaded foot's friction chatters above about 0.25 ms (README, "Time step").
+    /// The Hunt–Crossley and Hollars forces of the step's start velocity (methods §2 as written).
+    /// Needs a short step: a loaded foot's friction chatters above about 0.25 ms.
     #[default]
     Explicit,
-    /// Linearly implicit: the Hollars force as a damper (its secant slope) acting on the contact
-    /// point's end-of-step velocity, through the point's effective inverse mass from the
-    /// multibody's mass matrix, with the last step's velocity change from other forces as the
-    /// predictor (so steady creep equals the explicit law's). Multibody formulation only.
+    /// Linearly implicit: every penetrating pair's normal damping, stiffness and friction (as a
+    /// damper of its secant slope) act on the end-of-step velocity, all pairs solved together in
+    /// the same step through their effective inverse mass J·M̃⁻¹·Jᵀ. Needs `dynamics: Crba`.
     Implicit,
+}
+
+/// Who computes the skeleton's dynamics each step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum Dynamics {
+    /// rapier's own `PhysicsPipeline::step` (dense mass matrix, LU, its integrator): the reference.
+    #[default]
+    Rapier,
+    /// Our step on rapier's multibody data: Composite-Rigid-Body mass matrix with the implicit
+    /// damping and spring diagonal, tree-sparse LᵀDL, Newton–Euler bias forces, semi-implicit
+    /// Euler. Needs `joints: Multibody`.
+    Crba,
+}
+
+/// How the fibre length of an elastic-tendon muscle is found each step (backward Euler on the
+/// fibre–tendon force balance).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum FibreSolver {
+    /// A bracketed Illinois search to 1e-9 of l_opt (about ten residual evaluations).
+    #[default]
+    Bracketed,
+    /// Newton's method from the last step's fibre length with the analytic derivative, a fixed
+    /// number of iterations (3 match the bracketed search to within the time step's own error).
+    Newton {
+        /// Iterations per step, 1–10.
+        iterations: usize,
+    },
 }
 
 /// Time stepping.
@@ -386,6 +412,10 @@ pub struct IntegrationSpec {
     pub joints: JointFormulation,
     /// Friction integration.
     pub friction: FrictionIntegration,
+    /// Skeleton dynamics.
+    pub dynamics: Dynamics,
+    /// Fibre-length solver.
+    pub fibre: FibreSolver,
 }
 
 impl Default for IntegrationSpec {
@@ -395,6 +425,8 @@ impl Default for IntegrationSpec {
             substeps: 1,
             joints: JointFormulation::Multibody,
             friction: FrictionIntegration::Explicit,
+            dynamics: Dynamics::Rapier,
+            fibre: FibreSolver::Bracketed,
         }
     }
 }
@@ -485,6 +517,12 @@ pub struct IntegrationUpdate {
     /// New friction integration.
     #[serde(default)]
     pub friction: Option<FrictionIntegration>,
+    /// New skeleton dynamics.
+    #[serde(default)]
+    pub dynamics: Option<Dynamics>,
+    /// New fibre-length solver.
+    #[serde(default)]
+    pub fibre: Option<FibreSolver>,
 }
 
 /// Changed properties of one body; unset fields keep the base value.

@@ -6,17 +6,20 @@
 //! simulation is built; the step allocates nothing.
 
 pub mod coords;
-pub mod friction;
+pub mod dynamics;
+pub mod implicit_contact;
 pub mod world;
 
 use crate::contact::{self, PairProperties, Penetration};
-use crate::model::{DofKind, Model, PassiveJoint, Shape};
+use crate::model::{Dynamics, FrictionIntegration, DofKind, Model, PassiveJoint, Shape};
 use crate::muscle::{MuscleOutput, MuscleParams, MuscleState};
 use coords::{joint_torque, read_coordinates};
-use rapier3d_f64::na::{Isometry3, Point3, Vector3};
+use dynamics::{TreeDynamics, body_wrench};
+use implicit_contact::ImplicitContact;
+use rapier3d_f64::na::{Isometry3, Point3, Vector3, Vector6};
 use rapier3d_f64::prelude::PhysicsPipeline;
 use std::sync::Arc;
-use world::{World, is_joint_rotation, to_glam};
+use world::{World, is_joint_rotation, to_glam, to_na};
 
 /// What a controller commands for one step.
 pub trait Controller {
@@ -156,10 +159,29 @@ pub struct Simulation {
     /// Friction force of each contact pair ([`pair_index`]) in the last step (N).
     previous_friction: Vec<Vector3<f64>>,
     friction_reversals: u64,
-    /// The implicit friction solver (`integration.friction: Implicit`), one pair per contact end
-    /// and environment.
-    implicit_friction: Option<friction::ImplicitFriction>,
+    /// Our own dynamics (`integration.dynamics: Crba`); `None` steps rapier's pipeline.
+    crba: Option<Box<CrbaStep>>,
     steps: u64,
+}
+
+/// The state and buffers of our own step ([`dynamics`], [`implicit_contact`]).
+#[derive(Clone)]
+struct CrbaStep {
+    tree: TreeDynamics,
+    /// Linearly implicit contacts (`friction: Implicit`).
+    contact: Option<ImplicitContact>,
+    /// Pair slot ([`pair_index`]), contact group and chair flag of each of `contact`'s pairs.
+    pair_info: Vec<(usize, usize, bool)>,
+    /// Force and torque about the centre of mass (N, Nm, world) on each model body this step.
+    body_forces: Vec<(Vector3<f64>, Vector3<f64>)>,
+    /// External wrench per multibody link.
+    wrenches: Vec<Vector6<f64>>,
+    /// Generalised velocity (rapier's order), force, dt·D + dt²·K diagonal, and displacement.
+    velocity: Vec<f64>,
+    force: Vec<f64>,
+    bias: Vec<f64>,
+    extra_diagonal: Vec<f64>,
+    displacement: Vec<f64>,
 }
 
 /// Whole steps of `time_step` (s) in `period` (s), at least 1: every how many steps a
@@ -177,10 +199,6 @@ fn pair_index(contact: usize, end: usize, environment: usize) -> usize {
     (contact * 2 + end) * 2 + environment
 }
 
-/// Whether the pair of [`pair_index`] `pair` is a contact with the chair.
-fn is_chair_pair(pair: usize) -> bool {
-    pair % 2 == CHAIR_ENVIRONMENT
-}
 
 /// Environment index of the chair in [`pair_index`].
 const CHAIR_ENVIRONMENT: usize = 1;
@@ -197,15 +215,27 @@ fn record_friction(previous: &mut Vector3<f64>, friction: Vector3<f64>, reversal
     *previous = friction;
 }
 
-/// Adds force `f` (N, world) acting at `point` to a body whose centre of mass is at `origin`.
-fn add_force_at(
-    rb: &mut rapier3d_f64::prelude::RigidBody,
-    origin: &Vector3<f64>,
-    point: &Vector3<f64>,
+/// Adds force `f` (N, world, through the centre of mass) and torque `t` (Nm, world) to model
+/// body `body`: to our own step's body forces with `dynamics: Crba`, else to rapier's body.
+fn add_body_force(
+    world: &mut World,
+    crba: &mut Option<Box<CrbaStep>>,
+    body: usize,
     f: &Vector3<f64>,
+    t: &Vector3<f64>,
 ) {
-    rb.add_force(to_glam(f), false);
-    rb.add_torque(to_glam(&(point - origin).cross(f)), false);
+    match crba {
+        Some(crba) => {
+            let (force, torque) = &mut crba.body_forces[body];
+            *force += f;
+            *torque += t;
+        }
+        None => {
+            let rb = &mut world.bodies[world.handles[body]];
+            rb.add_force(to_glam(f), false);
+            rb.add_torque(to_glam(t), false);
+        }
+    }
 }
 
 impl Clone for Simulation {
@@ -225,7 +255,7 @@ impl Clone for Simulation {
             contact_weights: self.contact_weights.clone(),
             previous_friction: self.previous_friction.clone(),
             friction_reversals: self.friction_reversals,
-            implicit_friction: self.implicit_friction.clone(),
+            crba: self.crba.clone(),
             steps: self.steps,
         }
     }
@@ -248,7 +278,10 @@ impl Simulation {
         let muscle_params: Vec<MuscleParams> = model
             .muscles
             .iter()
-            .map(|m| MuscleParams::new(m, &model.muscle_dynamics))
+            .map(|m| MuscleParams {
+                fibre_solver: model.fibre_solver,
+                ..MuscleParams::new(m, &model.muscle_dynamics)
+            })
             .collect();
         let material = |i: usize| &model.materials[i];
         let contact_data = model
@@ -282,19 +315,13 @@ impl Simulation {
             contact_weights: vec![0.0; model.contact_groups.len()],
             previous_friction: vec![Vector3::zeros(); pair_index(model.contacts.len(), 0, 0)],
             friction_reversals: 0,
-            implicit_friction: (model.friction_integration
-                == crate::model::FrictionIntegration::Implicit)
-                .then(|| {
-                    friction::ImplicitFriction::new(
-                        pair_index(model.contacts.len(), 0, 0),
-                        model.dofs.len(),
-                    )
-                }),
+            crba: None,
             world,
             pipeline: PhysicsPipeline::new(),
             model,
             steps: 0,
         };
+        sim.crba = sim.build_crba();
         sim.read_state();
         let a0 = sim.model.muscle_dynamics.initial_activation;
         for m in 0..sim.model.muscles.len() {
@@ -338,6 +365,11 @@ impl Simulation {
         self.world.update_passive(&self.model, p, qdot);
     }
 
+    /// The rapier skeleton (read-only): for checks of our dynamics against rapier's and for tools.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
     /// The model being simulated.
     pub fn model(&self) -> &Model {
         &self.model
@@ -360,8 +392,17 @@ impl Simulation {
 
     fn read_state(&mut self) {
         let s = &mut self.state;
-        self.world
-            .read_bodies(&mut s.body_poses, &mut s.body_linvel, &mut s.body_angvel);
+        match self.crba.as_deref() {
+            Some(crba) => {
+                self.world.read_poses(&mut s.body_poses);
+                for (b, &link) in self.world.links.iter().enumerate() {
+                    (s.body_angvel[b], s.body_linvel[b]) = crba.tree.link_twist(link);
+                }
+            }
+            None => self
+                .world
+                .read_bodies(&mut s.body_poses, &mut s.body_linvel, &mut s.body_angvel),
+        }
         read_coordinates(
             &self.model,
             &s.body_poses,
@@ -410,17 +451,24 @@ impl Simulation {
         (length, velocity)
     }
 
-    /// Contact forces of the current state; with `apply`, also adds them to the bodies.
+    /// Contact forces of the current state; with `apply`, also adds them to the bodies. With
+    /// linearly implicit contacts, `apply` instead registers the step's penetrating pairs, whose
+    /// forces the step solves and reports ([`Self::report_implicit_contacts`]).
     fn compute_contacts(&mut self, apply: bool) {
         for g in self.state.contacts.iter_mut() {
             *g = ContactOutput::default();
         }
         self.contact_weights.fill(0.0);
-        // Implicit friction is solved after all normal forces; the first step has no mass matrix
-        // from rapier yet and uses explicit friction.
-        let deferred = apply && self.steps > 0 && self.implicit_friction.is_some();
-        if deferred && let Some(solver) = self.implicit_friction.as_mut() {
-            solver.pairs.fill(None);
+        let deferred = apply
+            && self
+                .crba
+                .as_ref()
+                .is_some_and(|crba| crba.contact.is_some());
+        if deferred && let Some(crba) = self.crba.as_deref_mut() {
+            crba.pair_info.clear();
+            if let Some(solver) = crba.contact.as_mut() {
+                solver.pairs.clear();
+            }
         }
         let v_t = self.model.friction_transition_velocity;
         for (ci, c) in self.model.contacts.iter().enumerate() {
@@ -459,26 +507,23 @@ impl Simulation {
                         }
                         continue;
                     };
-                    let point = Point3::from(pen.point);
-                    let v = self.point_velocity(c.body, &point);
-                    let f = match self.implicit_friction.as_mut().filter(|_| deferred) {
-                        // Normal force now, friction after the joint solve below.
-                        Some(solver) => {
-                            let vn = pen.normal * v.dot(&pen.normal);
-                            let f = contact::contact_force(props, radius, &pen, &vn, v_t);
-                            solver.pairs[pair] = Some(friction::Pair {
-                                body: c.body,
-                                group: c.group,
+                    if deferred && let Some(crba) = self.crba.as_deref_mut() {
+                        crba.pair_info.push((pair, c.group, k == CHAIR_ENVIRONMENT));
+                        if let Some(solver) = crba.contact.as_mut() {
+                            solver.pairs.push(implicit_contact::Pair {
+                                link: self.world.links[c.body],
                                 point: pen.point,
                                 normal: pen.normal,
-                                normal_force: f.dot(&pen.normal).max(0.0),
-                                velocity: v - vn,
+                                depth: pen.depth,
+                                radius,
                                 props: *props,
                             });
-                            f
                         }
-                        None => contact::contact_force(props, radius, &pen, &v, v_t),
-                    };
+                        continue;
+                    }
+                    let point = Point3::from(pen.point);
+                    let v = self.point_velocity(c.body, &point);
+                    let f = contact::contact_force(props, radius, &pen, &v, v_t);
                     let g = &mut self.state.contacts[c.group];
                     g.force += f;
                     if k == CHAIR_ENVIRONMENT {
@@ -489,72 +534,64 @@ impl Simulation {
                     g.torque += pen.point.cross(&f);
                     self.contact_weights[c.group] += fn_;
                     if apply {
-                        if !deferred {
-                            record_friction(
-                                &mut self.previous_friction[pair],
-                                f - pen.normal * f.dot(&pen.normal),
-                                &mut self.friction_reversals,
-                            );
-                        }
-                        let rb = &mut self.world.bodies[self.world.handles[c.body]];
-                        add_force_at(rb, &pose.translation.vector, &pen.point, &f);
+                        record_friction(
+                            &mut self.previous_friction[pair],
+                            f - pen.normal * f.dot(&pen.normal),
+                            &mut self.friction_reversals,
+                        );
+                        let arm = pen.point - pose.translation.vector;
+                        add_body_force(
+                            &mut self.world,
+                            &mut self.crba,
+                            c.body,
+                            &f,
+                            &arm.cross(&f),
+                        );
                     }
                 }
             }
         }
-        if deferred {
-            self.apply_implicit_friction();
+        if !deferred {
+            self.finish_contact_outputs();
         }
+    }
+
+    /// Centres of pressure and moments about them from the accumulated group sums.
+    fn finish_contact_outputs(&mut self) {
         for (g, &w) in self.state.contacts.iter_mut().zip(&self.contact_weights) {
             g.cop = if w > 0.0 { g.cop / w } else { Vector3::zeros() };
             g.torque -= g.cop.cross(&g.force);
         }
     }
 
-    /// With `integration.friction: Implicit`, solves the friction of this step's contact pairs
-    /// together (see [`friction`]) and applies it to the bodies and the contact outputs.
-    fn apply_implicit_friction(&mut self) {
-        let Some(solver) = self.implicit_friction.as_mut() else {
+    /// Reports the forces the linearly implicit contact solve applied this step: contact outputs,
+    /// centres of pressure and friction reversals.
+    fn report_implicit_contacts(&mut self) {
+        let Some(crba) = self.crba.as_deref() else {
             return;
         };
-        let joints = &self.world.multibody_joints;
-        let Some(multibody) = joints
-            .rigid_body_link(self.world.handles[0])
-            .and_then(|link| joints.get_multibody(link.multibody))
-        else {
+        let Some(solver) = crba.contact.as_ref() else {
             return;
         };
-        solver.solve(
-            multibody,
-            &self.world.links,
-            &self.state.body_poses,
-            self.model.time_step,
-            self.model.friction_transition_velocity,
-        );
-        for (i, pair) in solver.pairs.iter().enumerate() {
-            let Some(pair) = pair else {
-                continue;
-            };
-            let f = solver.forces[i];
-            let g = &mut self.state.contacts[pair.group];
+        for ((pair, f), &(slot, group, chair)) in
+            solver.pairs.iter().zip(&solver.forces).zip(&crba.pair_info)
+        {
+            let g = &mut self.state.contacts[group];
             g.force += f;
-            if is_chair_pair(i) {
+            if chair {
                 g.chair_force += f;
             }
-            g.torque += pair.point.cross(&f);
+            let fn_ = f.dot(&pair.normal).max(0.0);
+            g.cop += pair.point * fn_;
+            g.torque += pair.point.cross(f);
+            self.contact_weights[group] += fn_;
             record_friction(
-                &mut self.previous_friction[i],
-                f,
+                &mut self.previous_friction[slot],
+                f - pair.normal * f.dot(&pair.normal),
                 &mut self.friction_reversals,
             );
-            let rb = &mut self.world.bodies[self.world.handles[pair.body]];
-            add_force_at(
-                rb,
-                &self.state.body_poses[pair.body].translation.vector,
-                &pair.point,
-                &f,
-            );
         }
+        self.finish_contact_outputs();
     }
 
     /// How many times, over all steps so far, a contact's friction force (above
@@ -569,29 +606,39 @@ impl Simulation {
     pub fn step(&mut self, controller: &mut dyn Controller) -> Result<(), SimError> {
         let dt = self.model.time_step;
         controller.control(&self.state, &mut self.excitations, &mut self.torques);
-        for (_, rb) in self.world.bodies.iter_mut() {
-            rb.reset_forces(false);
-            rb.reset_torques(false);
+        match self.crba.as_deref_mut() {
+            Some(crba) => crba.body_forces.fill((Vector3::zeros(), Vector3::zeros())),
+            None => {
+                for (_, rb) in self.world.bodies.iter_mut() {
+                    rb.reset_forces(false);
+                    rb.reset_torques(false);
+                }
+            }
         }
         self.apply_muscles(dt);
         self.compute_contacts(true);
         self.apply_joint_torques();
-        let w = &mut self.world;
-        self.pipeline.step(
-            w.gravity,
-            &w.params,
-            &mut w.islands,
-            &mut w.broad_phase,
-            &mut w.narrow_phase,
-            &mut w.bodies,
-            &mut w.colliders,
-            &mut w.impulse_joints,
-            &mut w.multibody_joints,
-            &mut w.soft_bodies,
-            &mut w.ccd,
-            &(),
-            &(),
-        );
+        if self.crba.is_some() {
+            self.step_crba(dt);
+            self.report_implicit_contacts();
+        } else {
+            let w = &mut self.world;
+            self.pipeline.step(
+                w.gravity,
+                &w.params,
+                &mut w.islands,
+                &mut w.broad_phase,
+                &mut w.narrow_phase,
+                &mut w.bodies,
+                &mut w.colliders,
+                &mut w.impulse_joints,
+                &mut w.multibody_joints,
+                &mut w.soft_bodies,
+                &mut w.ccd,
+                &(),
+                &(),
+            );
+        }
         self.steps += 1;
         self.state.time = self.steps as f64 * dt;
         if !self.pipeline.quarantine().is_empty() {
@@ -601,6 +648,117 @@ impl Simulation {
         }
         self.read_state();
         self.check_finite()
+    }
+
+    /// Our own dynamics for `integration.dynamics: Crba`, when the model's world is a multibody.
+    fn build_crba(&self) -> Option<Box<CrbaStep>> {
+        if self.model.dynamics != Dynamics::Crba
+            || self.world.formulation != crate::model::JointFormulation::Multibody
+        {
+            return None;
+        }
+        let multibody = self.world.multibody();
+        let n_links = multibody.num_links();
+        let (mut mass, mut inertia) = (vec![0.0; n_links], vec![Vector3::zeros(); n_links]);
+        for (b, &link) in self.world.links.iter().enumerate() {
+            mass[link] = self.model.bodies[b].mass;
+            inertia[link] = self.model.bodies[b].inertia;
+        }
+        let mut tree = TreeDynamics::new(multibody, mass, inertia);
+        let ndofs = tree.ndofs();
+        let velocity: Vec<f64> = multibody.generalized_velocity().iter().copied().collect();
+        tree.update_kinematics(multibody, &velocity);
+        let max_pairs = pair_index(self.model.contacts.len(), 0, 0);
+        let contact_bodies = {
+            let mut bodies: Vec<usize> = self.model.contacts.iter().map(|c| c.body).collect();
+            bodies.sort_unstable();
+            bodies.dedup();
+            bodies.len()
+        };
+        Some(Box::new(CrbaStep {
+            tree,
+            contact: (self.model.friction_integration == FrictionIntegration::Implicit)
+                .then(|| ImplicitContact::new(max_pairs, contact_bodies, ndofs)),
+            pair_info: Vec::with_capacity(max_pairs),
+            body_forces: vec![(Vector3::zeros(), Vector3::zeros()); self.model.bodies.len()],
+            wrenches: vec![Vector6::zeros(); n_links],
+            velocity,
+            force: vec![0.0; ndofs],
+            bias: vec![0.0; ndofs],
+            extra_diagonal: vec![0.0; ndofs],
+            displacement: vec![0.0; ndofs],
+        }))
+    }
+
+    /// One semi-implicit Euler step of our own dynamics: M̃·(v⁺ − v) = dt·(τ − bias − D·v −
+    /// K·(q − q₀) − dt·K·v) with M̃ = M + dt·D + dt²·K, the contacts solved into v⁺ when they are
+    /// linearly implicit, then q⁺ = q ⊕ dt·v⁺ and rapier's forward kinematics.
+    fn step_crba(&mut self, dt: f64) {
+        let Some(crba) = self.crba.as_deref_mut() else {
+            return;
+        };
+        let gravity = to_na(self.world.gravity);
+        crba.wrenches.fill(Vector6::zeros());
+        for (b, (f, t)) in crba.body_forces.iter().enumerate() {
+            let link = self.world.links[b];
+            crba.wrenches[link] = body_wrench(&crba.tree.link_com(link), f, t);
+        }
+        let world = &mut self.world;
+        let root = world
+            .multibody_joints
+            .rigid_body_link(world.handles[0])
+            .expect("root link")
+            .multibody;
+        let multibody = world
+            .multibody_joints
+            .get_multibody_mut(root)
+            .expect("multibody");
+        let damping = multibody.damping();
+        let armature = multibody.armature();
+        for link in multibody.links() {
+            let joint = link.joint();
+            let locked = joint.data.locked_axes.bits();
+            let coords = joint.coords();
+            let mut k = link.assembly_id();
+            for axis in 0..6 {
+                if (locked >> axis) & 1 != 0 {
+                    continue;
+                }
+                let (stiffness, rest) = joint.spring(axis);
+                let v = crba.velocity[k];
+                crba.extra_diagonal[k] = dt * damping[k] + dt * dt * stiffness + armature[k];
+                crba.force[k] =
+                    -damping[k] * v - stiffness * (coords[axis] - rest) - dt * stiffness * v;
+                k += 1;
+            }
+        }
+        crba.tree.factorise_mass_matrix(&crba.extra_diagonal);
+        crba.tree
+            .bias_forces(&gravity, &crba.wrenches, &mut crba.bias);
+        for (f, b) in crba.force.iter_mut().zip(&crba.bias) {
+            *f -= b;
+        }
+        crba.tree.solve(&mut crba.force);
+        for (v, a) in crba.velocity.iter_mut().zip(&crba.force) {
+            *v += dt * a;
+        }
+        if let Some(solver) = crba.contact.as_mut() {
+            solver.solve(
+                &crba.tree,
+                dt,
+                self.model.friction_transition_velocity,
+                &mut crba.velocity,
+            );
+        }
+        multibody
+            .generalized_velocity_mut()
+            .copy_from_slice(&crba.velocity);
+        for (d, v) in crba.displacement.iter_mut().zip(&crba.velocity) {
+            *d = dt * v;
+        }
+        multibody.apply_displacements(&crba.displacement);
+        multibody.forward_kinematics(&world.bodies, false);
+        crba.tree.update_kinematics(multibody, &crba.velocity);
     }
 
     fn check_finite(&self) -> Result<(), SimError> {
@@ -655,9 +813,13 @@ impl Simulation {
                 let f = d * (out.force / len);
                 for (body, point, force) in [(a, pts[k], f), (b, pts[k + 1], -f)] {
                     let arm = point.coords - self.state.body_poses[body].translation.vector;
-                    let rb = &mut self.world.bodies[self.world.handles[body]];
-                    rb.add_force(to_glam(&force), false);
-                    rb.add_torque(to_glam(&arm.cross(&force)), false);
+                    add_body_force(
+                        &mut self.world,
+                        &mut self.crba,
+                        body,
+                        &force,
+                        &arm.cross(&force),
+                    );
                 }
             }
         }
@@ -722,10 +884,11 @@ impl Simulation {
             let parent_pose = joint
                 .parent
                 .map_or(Isometry3::identity(), |p| s.body_poses[p]);
-            let t = to_glam(&joint_torque(model, j, &parent_pose, &s.q, tau));
-            self.world.bodies[self.world.handles[joint.child]].add_torque(t, false);
+            let t = joint_torque(model, j, &parent_pose, &s.q, tau);
+            let zero = Vector3::zeros();
+            add_body_force(&mut self.world, &mut self.crba, joint.child, &zero, &t);
             if let Some(parent) = joint.parent {
-                self.world.bodies[self.world.handles[parent]].add_torque(-t, false);
+                add_body_force(&mut self.world, &mut self.crba, parent, &zero, &-t);
             }
         }
     }

@@ -258,6 +258,25 @@ impl World {
         mb.damping_mut()[asm] = model.dofs[dof].damping + passive;
     }
 
+    /// The skeleton's multibody (multibody formulation).
+    pub fn multibody(&self) -> &Multibody {
+        let link = self
+            .multibody_joints
+            .rigid_body_link(self.handles[0])
+            .expect("root link");
+        self.multibody_joints
+            .get_multibody(link.multibody)
+            .expect("multibody")
+    }
+
+    /// Reads every body's COM pose (world) from the multibody's links into `poses`.
+    pub fn read_poses(&self, poses: &mut [Isometry3<f64>]) {
+        let mb = self.multibody();
+        for (pose, &id) in poses.iter_mut().zip(&self.links) {
+            *pose = pose_to_na(mb.link(id).expect("link exists").local_to_world());
+        }
+    }
+
     fn multibody_mut(&mut self) -> &mut Multibody {
         let link = *self
             .multibody_joints

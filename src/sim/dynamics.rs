@@ -1,0 +1,389 @@
+//! Our own per-step skeleton dynamics on rapier's multibody data (`integration.dynamics: Crba`).
+//!
+//! Rapier keeps the skeleton: link poses, joint coordinates and the motion subspace of every joint
+//! come from its public multibody API (`forward_kinematics`, `body_jacobian`, `apply_displacements`).
+//! The dynamics are computed here, in world-frame spatial algebra (Featherstone, *Rigid Body
+//! Dynamics Algorithms*, ch. 2, 5 and 6):
+//!
+//! - the Composite-Rigid-Body mass matrix M, plus the implicit joint damping and spring diagonal
+//!   dt·D + dt²·K (M̃);
+//! - its tree-sparse LᵀDL factorisation (fill-in only along each DoF's ancestor chain);
+//! - Recursive Newton–Euler bias forces (gravity, Coriolis, centrifugal, minus external wrenches);
+//! - sparse products with a body's spatial Jacobian, for contact effective masses J·M̃⁻¹·Jᵀ.
+//!
+//! A spatial motion vector is `[ω; v_O]` (angular velocity; velocity of the body point at the world
+//! origin), a spatial force `[n_O; f]` (moment about the world origin; force). Every buffer is sized
+//! when the tree is built: nothing here allocates per step.
+
+use rapier3d_f64::na::{Matrix3, Matrix6, Quaternion, UnitQuaternion, Vector3, Vector6};
+use rapier3d_f64::prelude::Multibody;
+
+/// Marks "no parent" in the DoF and link parent tables.
+const NONE: usize = usize::MAX;
+
+/// `[a]×`, the cross-product matrix of `a`.
+fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
+}
+
+fn angular(v: &Vector6<f64>) -> Vector3<f64> {
+    Vector3::new(v[0], v[1], v[2])
+}
+
+fn linear(v: &Vector6<f64>) -> Vector3<f64> {
+    Vector3::new(v[3], v[4], v[5])
+}
+
+fn spatial(a: Vector3<f64>, l: Vector3<f64>) -> Vector6<f64> {
+    Vector6::new(a.x, a.y, a.z, l.x, l.y, l.z)
+}
+
+/// Motion cross product `v ×ₘ m`: the rate of change of motion vector `m` carried by velocity `v`.
+fn cross_motion(v: &Vector6<f64>, m: &Vector6<f64>) -> Vector6<f64> {
+    let (w, vo) = (angular(v), linear(v));
+    let (ma, ml) = (angular(m), linear(m));
+    spatial(w.cross(&ma), w.cross(&ml) + vo.cross(&ma))
+}
+
+/// Force cross product `v ×* f`.
+fn cross_force(v: &Vector6<f64>, f: &Vector6<f64>) -> Vector6<f64> {
+    let (w, vo) = (angular(v), linear(v));
+    let (fa, fl) = (angular(f), linear(f));
+    spatial(w.cross(&fa) + vo.cross(&fl), w.cross(&fl))
+}
+
+/// Spatial inertia about the world origin of a body of mass `m` (kg) with its centre of mass at
+/// `c` (m) and rotational inertia `ic` about the centre of mass (kg·m², world axes).
+fn spatial_inertia(m: f64, c: &Vector3<f64>, ic: &Matrix3<f64>) -> Matrix6<f64> {
+    let cx = skew(c);
+    let mut out = Matrix6::zeros();
+    out.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&(ic + m * cx * cx.transpose()));
+    out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(m * cx));
+    out.fixed_view_mut::<3, 3>(3, 0)
+        .copy_from(&(m * cx.transpose()));
+    out.fixed_view_mut::<3, 3>(3, 3)
+        .copy_from(&(Matrix3::identity() * m));
+    out
+}
+
+/// The generalised-velocity row map of a point: `u = P(p)·V` is the velocity of the body point at
+/// `p` (m, world) for spatial velocity `V`; `P(p)ᵀ·f = [p × f; f]` is the wrench of force `f` there.
+pub fn point_velocity(v: &Vector6<f64>, p: &Vector3<f64>) -> Vector3<f64> {
+    linear(v) + angular(v).cross(p)
+}
+
+/// The wrench (spatial force about the origin) of force `f` (N) acting at point `p` (m).
+pub fn point_wrench(p: &Vector3<f64>, f: &Vector3<f64>) -> Vector6<f64> {
+    spatial(p.cross(f), *f)
+}
+
+/// The wrench of force `f` (N) at a body's centre of mass `c` plus a pure torque `t` (Nm).
+pub fn body_wrench(c: &Vector3<f64>, f: &Vector3<f64>, t: &Vector3<f64>) -> Vector6<f64> {
+    spatial(c.cross(f) + t, *f)
+}
+
+/// The multibody as a kinematic tree with the buffers of one step's dynamics.
+#[derive(Debug, Clone)]
+pub struct TreeDynamics {
+    ndofs: usize,
+    /// Parent link of each link ([`NONE`] for the root).
+    link_parent: Vec<usize>,
+    /// First generalised velocity of each link's joint, and how many it has.
+    first_dof: Vec<usize>,
+    dof_count: Vec<usize>,
+    /// DoF parent λ(k): the previous DoF on the path to the root ([`NONE`] at the root).
+    dof_parent: Vec<usize>,
+    /// Mass (kg) and principal inertia (kg·m², body axes) of each link; zero for a fixed anchor.
+    link_mass: Vec<f64>,
+    link_principal_inertia: Vec<Vector3<f64>>,
+    /// Motion subspace column of each DoF (world frame, about the origin).
+    columns: Vec<Vector6<f64>>,
+    /// Spatial inertia of each link about the origin.
+    inertia: Vec<Matrix6<f64>>,
+    /// Centre of mass of each link (m, world).
+    com: Vec<Vector3<f64>>,
+    /// Spatial velocity of each link.
+    velocity: Vec<Vector6<f64>>,
+    composite: Vec<Matrix6<f64>>,
+    /// Accelerations and forces of the Newton–Euler passes, per link.
+    acceleration: Vec<Vector6<f64>>,
+    force: Vec<Vector6<f64>>,
+    /// M̃ and then its LᵀDL factor, row-major ndofs × ndofs (only tree entries are read).
+    factor: Vec<f64>,
+}
+
+impl TreeDynamics {
+    /// The tree of `multibody`; `link_mass[id]` and `link_inertia[id]` are link `id`'s mass (kg)
+    /// and principal inertia (kg·m², about its centre of mass, which is its frame origin).
+    pub fn new(
+        multibody: &Multibody,
+        link_mass: Vec<f64>,
+        link_inertia: Vec<Vector3<f64>>,
+    ) -> Self {
+        let n_links = multibody.num_links();
+        let ndofs = multibody.ndofs();
+        let mut link_parent = vec![NONE; n_links];
+        let mut first_dof = vec![0; n_links];
+        let mut dof_count = vec![0; n_links];
+        for id in 0..n_links {
+            let link = multibody.link(id).expect("link ids are dense");
+            link_parent[id] = link.parent_id().unwrap_or(NONE);
+            assert!(
+                link_parent[id] == NONE || link_parent[id] < id,
+                "rapier stores a multibody's links parents first"
+            );
+            first_dof[id] = link.assembly_id();
+            dof_count[id] = link.joint().ndofs();
+        }
+        let mut dof_parent = vec![NONE; ndofs];
+        for id in 0..n_links {
+            for a in 0..dof_count[id] {
+                let k = first_dof[id] + a;
+                dof_parent[k] = if a > 0 {
+                    k - 1
+                } else {
+                    // The last DoF of the nearest ancestor link that has any.
+                    let mut p = link_parent[id];
+                    while p != NONE && dof_count[p] == 0 {
+                        p = link_parent[p];
+                    }
+                    if p == NONE {
+                        NONE
+                    } else {
+                        first_dof[p] + dof_count[p] - 1
+                    }
+                };
+                assert!(dof_parent[k] == NONE || dof_parent[k] < k);
+            }
+        }
+        Self {
+            ndofs,
+            link_parent,
+            first_dof,
+            dof_count,
+            dof_parent,
+            link_mass,
+            link_principal_inertia: link_inertia,
+            columns: vec![Vector6::zeros(); ndofs],
+            inertia: vec![Matrix6::zeros(); n_links],
+            com: vec![Vector3::zeros(); n_links],
+            velocity: vec![Vector6::zeros(); n_links],
+            composite: vec![Matrix6::zeros(); n_links],
+            acceleration: vec![Vector6::zeros(); n_links],
+            force: vec![Vector6::zeros(); n_links],
+            factor: vec![0.0; ndofs * ndofs],
+        }
+    }
+
+    /// Number of generalised velocities.
+    pub fn ndofs(&self) -> usize {
+        self.ndofs
+    }
+
+    /// Reads the configuration of `multibody` (after its `forward_kinematics`): every joint's
+    /// motion subspace and every link's spatial inertia, then the link velocities for the
+    /// generalised velocities `qdot` (rapier's order).
+    pub fn update_kinematics(&mut self, multibody: &Multibody, qdot: &[f64]) {
+        for id in 0..self.link_parent.len() {
+            let link = multibody.link(id).expect("link ids are dense");
+            let pose = link.local_to_world();
+            let c = Vector3::new(pose.translation.x, pose.translation.y, pose.translation.z);
+            let r = pose.rotation;
+            let rot = UnitQuaternion::new_unchecked(Quaternion::new(r.w, r.x, r.y, r.z))
+                .to_rotation_matrix()
+                .into_inner();
+            let ic = rot * Matrix3::from_diagonal(&self.link_principal_inertia[id]) * rot.transpose();
+            self.inertia[id] = spatial_inertia(self.link_mass[id], &c, &ic);
+            self.com[id] = c;
+            let jacobian = multibody.body_jacobian(id);
+            for a in 0..self.dof_count[id] {
+                let k = self.first_dof[id] + a;
+                let v = Vector3::new(jacobian[(0, k)], jacobian[(1, k)], jacobian[(2, k)]);
+                let w = Vector3::new(jacobian[(3, k)], jacobian[(4, k)], jacobian[(5, k)]);
+                // rapier's rows give the centre of mass's velocity; ours the origin point's.
+                self.columns[k] = spatial(w, v - w.cross(&c));
+            }
+        }
+        self.update_velocities(qdot);
+    }
+
+    /// Link velocities for generalised velocities `qdot`, at the configuration last read.
+    pub fn update_velocities(&mut self, qdot: &[f64]) {
+        for id in 0..self.link_parent.len() {
+            let mut v = match self.link_parent[id] {
+                NONE => Vector6::zeros(),
+                p => self.velocity[p],
+            };
+            for k in self.first_dof[id]..self.first_dof[id] + self.dof_count[id] {
+                v += self.columns[k] * qdot[k];
+            }
+            self.velocity[id] = v;
+        }
+    }
+
+    /// Angular velocity (rad/s) and centre-of-mass velocity (m/s) of link `id`, world frame.
+    pub fn link_twist(&self, id: usize) -> (Vector3<f64>, Vector3<f64>) {
+        let v = &self.velocity[id];
+        (angular(v), point_velocity(v, &self.com[id]))
+    }
+
+    /// Spatial velocity of link `id` for generalised velocities `qdot` (a sparse product with
+    /// the link's Jacobian: only its ancestors' DoFs are read).
+    pub fn link_velocity_of(&self, id: usize, qdot: &[f64]) -> Vector6<f64> {
+        let mut v = Vector6::zeros();
+        let mut link = id;
+        while link != NONE {
+            for k in self.first_dof[link]..self.first_dof[link] + self.dof_count[link] {
+                v += self.columns[k] * qdot[k];
+            }
+            link = self.link_parent[link];
+        }
+        v
+    }
+
+    /// Adds the generalised force of wrench `w` acting on link `id` to `tau`: `tau += Jᵀ·w`.
+    pub fn add_wrench(&self, id: usize, w: &Vector6<f64>, tau: &mut [f64]) {
+        let mut link = id;
+        while link != NONE {
+            for k in self.first_dof[link]..self.first_dof[link] + self.dof_count[link] {
+                tau[k] += self.columns[k].dot(w);
+            }
+            link = self.link_parent[link];
+        }
+    }
+
+    /// Forms M̃ = M + diag(`extra_diagonal`) by the Composite-Rigid-Body algorithm and factorises
+    /// it in place as LᵀDL. `extra_diagonal` holds dt·damping + dt²·stiffness per DoF.
+    pub fn factorise_mass_matrix(&mut self, extra_diagonal: &[f64]) {
+        let n = self.ndofs;
+        self.composite.copy_from_slice(&self.inertia);
+        for id in (0..self.link_parent.len()).rev() {
+            let p = self.link_parent[id];
+            if p != NONE {
+                let c = self.composite[id];
+                self.composite[p] += c;
+            }
+        }
+        let h = &mut self.factor;
+        for id in 0..self.link_parent.len() {
+            for a in 0..self.dof_count[id] {
+                let row = self.first_dof[id] + a;
+                let f = self.composite[id] * self.columns[row];
+                let mut col = row;
+                while col != NONE {
+                    let value = f.dot(&self.columns[col]);
+                    h[row * n + col] = value;
+                    h[col * n + row] = value;
+                    col = self.dof_parent[col];
+                }
+            }
+        }
+        for k in 0..n {
+            h[k * n + k] += extra_diagonal[k];
+        }
+        // Featherstone's LTDL (RBDA 6.5): H = Lᵀ·D·L, L unit lower triangular, tree sparse.
+        for k in (0..n).rev() {
+            let mut i = self.dof_parent[k];
+            while i != NONE {
+                let a = h[k * n + i] / h[k * n + k];
+                let mut j = i;
+                while j != NONE {
+                    h[i * n + j] -= a * h[k * n + j];
+                    j = self.dof_parent[j];
+                }
+                h[k * n + i] = a;
+                i = self.dof_parent[i];
+            }
+        }
+    }
+
+    /// The unfactorised M̃ of the current configuration (row-major), for checks against rapier.
+    pub fn mass_matrix(&mut self, extra_diagonal: &[f64]) -> Vec<f64> {
+        let n = self.ndofs;
+        self.factorise_mass_matrix(extra_diagonal);
+        // Rebuild H = Lᵀ D L from the factor (dense; tests only).
+        let mut l = vec![0.0; n * n];
+        let mut d = vec![0.0; n];
+        for k in 0..n {
+            l[k * n + k] = 1.0;
+            d[k] = self.factor[k * n + k];
+            let mut j = self.dof_parent[k];
+            while j != NONE {
+                l[k * n + j] = self.factor[k * n + j];
+                j = self.dof_parent[j];
+            }
+        }
+        let mut h = vec![0.0; n * n];
+        for r in 0..n {
+            for c in 0..n {
+                h[r * n + c] = (0..n).map(|k| l[k * n + r] * d[k] * l[k * n + c]).sum();
+            }
+        }
+        h
+    }
+
+    /// Solves M̃·x = b in place with the factor of [`Self::factorise_mass_matrix`].
+    pub fn solve(&self, x: &mut [f64]) {
+        let n = self.ndofs;
+        let h = &self.factor;
+        for i in (0..n).rev() {
+            let mut j = self.dof_parent[i];
+            while j != NONE {
+                x[j] -= h[i * n + j] * x[i];
+                j = self.dof_parent[j];
+            }
+        }
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi /= h[i * n + i];
+        }
+        for i in 0..n {
+            let mut j = self.dof_parent[i];
+            while j != NONE {
+                x[i] -= h[i * n + j] * x[j];
+                j = self.dof_parent[j];
+            }
+        }
+    }
+
+    /// Recursive Newton–Euler: writes into `tau` the generalised force C(q, q̇)·q̇ + g(q) − Jᵀ·w
+    /// that zero acceleration needs, at the last read configuration and velocities, under
+    /// gravity `gravity` (m/s², world) with external wrench `wrenches[id]` on each link.
+    pub fn bias_forces(&mut self, gravity: &Vector3<f64>, wrenches: &[Vector6<f64>], tau: &mut [f64]) {
+        let base = spatial(Vector3::zeros(), -gravity);
+        for id in 0..self.link_parent.len() {
+            let v = self.velocity[id];
+            let a = match self.link_parent[id] {
+                NONE => {
+                    // A free root's columns [e; c×e] turn with its centre of mass c:
+                    // d/dt (S)·q̇ = [0; ċ × ω].
+                    let (w, vc) = self.link_twist(id);
+                    base + spatial(Vector3::zeros(), vc.cross(&w))
+                }
+                p => {
+                    // Columns fixed in the parent (or, for a hinge, in both): Ṡ = v_parent ×ₘ S.
+                    let joint = v - self.velocity[p];
+                    self.acceleration[p] + cross_motion(&self.velocity[p], &joint)
+                }
+            };
+            self.acceleration[id] = a;
+            let inertia = &self.inertia[id];
+            self.force[id] = inertia * a + cross_force(&v, &(inertia * v)) - wrenches[id];
+        }
+        for id in (0..self.link_parent.len()).rev() {
+            let f = self.force[id];
+            for k in self.first_dof[id]..self.first_dof[id] + self.dof_count[id] {
+                tau[k] = self.columns[k].dot(&f);
+            }
+            let p = self.link_parent[id];
+            if p != NONE {
+                self.force[p] += f;
+            }
+        }
+    }
+
+    /// Centre of mass of link `id` (m, world) at the last read configuration.
+    pub fn link_com(&self, id: usize) -> Vector3<f64> {
+        self.com[id]
+    }
+}

@@ -1,0 +1,168 @@
+//! Our own skeleton dynamics (`integration.dynamics: Crba`) against rapier's pipeline, the
+//! reference: the mass matrix and the generalised accelerations for the same state and forces.
+
+mod common;
+
+use common::model;
+use rapier3d_f64::na::{Vector3, Vector6};
+use rapier3d_f64::prelude::PhysicsPipeline;
+use sts_opt::bench::BenchPattern;
+use sts_opt::model::{Dynamics, Model};
+use sts_opt::sim::dynamics::{TreeDynamics, body_wrench};
+use sts_opt::sim::world::{World, to_glam, to_na};
+use sts_opt::sim::Simulation;
+use std::sync::Arc;
+
+/// The model with rapier's dynamics at its own time step (to reach the states compared).
+fn reference(path: &str) -> Arc<Model> {
+    let mut m = (*model(path)).clone();
+    m.dynamics = Dynamics::Rapier;
+    m.friction_integration = sts_opt::model::FrictionIntegration::Explicit;
+    Arc::new(m)
+}
+
+/// The world `duration` s into the bench pattern from the seated start.
+fn world_after(m: &Arc<Model>, duration: f64) -> World {
+    let mut sim = Simulation::new(m.clone());
+    let mut pattern = BenchPattern::new(m, &sim.state().q);
+    while sim.state().time < duration {
+        sim.step(&mut pattern).unwrap();
+    }
+    sim.world().clone()
+}
+
+/// A fixed set of forces and torques (N, Nm, world) per model body.
+fn forces(m: &Model) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+    (0..m.bodies.len())
+        .map(|b| {
+            let x = b as f64;
+            (
+                Vector3::new(30.0 * (0.7 * x).sin(), 50.0 * (1.3 * x).cos(), 20.0 * (2.1 * x).sin()),
+                Vector3::new(4.0 * (0.4 * x).cos(), 3.0 * (1.7 * x).sin(), 5.0 * (0.9 * x).cos()),
+            )
+        })
+        .collect()
+}
+
+/// rapier's generalised acceleration of `world` under `forces` after one step of `dt` s, and its
+/// augmented mass matrix M + dt·D + dt²·K rebuilt from its LU factors (row-major).
+fn rapier_step(world: &World, m: &Model, dt: f64) -> (Vec<f64>, Vec<f64>) {
+    let mut w = world.clone();
+    w.params.dt = dt;
+    for (b, (f, t)) in forces(m).iter().enumerate() {
+        let rb = &mut w.bodies[w.handles[b]];
+        rb.reset_forces(false);
+        rb.reset_torques(false);
+        rb.add_force(to_glam(f), false);
+        rb.add_torque(to_glam(t), false);
+    }
+    let mut pipeline = PhysicsPipeline::new();
+    pipeline.step(
+        w.gravity,
+        &w.params,
+        &mut w.islands,
+        &mut w.broad_phase,
+        &mut w.narrow_phase,
+        &mut w.bodies,
+        &mut w.colliders,
+        &mut w.impulse_joints,
+        &mut w.multibody_joints,
+        &mut w.soft_bodies,
+        &mut w.ccd,
+        &(),
+        &(),
+    );
+    let mb = w.multibody();
+    let lu = mb.inv_augmented_mass();
+    let mut h = lu.l() * lu.u();
+    lu.p().inv_permute_rows(&mut h);
+    let n = mb.ndofs();
+    let mass = (0..n * n).map(|i| h[(i / n, i % n)]).collect();
+    (mb.generalized_acceleration().iter().copied().collect(), mass)
+}
+
+/// Our generalised acceleration and M̃ for the same world, forces and `dt`.
+fn own_step(world: &World, m: &Model, dt: f64) -> (Vec<f64>, Vec<f64>) {
+    let mb = world.multibody();
+    let n_links = mb.num_links();
+    let (mut mass, mut inertia) = (vec![0.0; n_links], vec![Vector3::zeros(); n_links]);
+    for (b, &link) in world.links.iter().enumerate() {
+        mass[link] = m.bodies[b].mass;
+        inertia[link] = m.bodies[b].inertia;
+    }
+    let mut tree = TreeDynamics::new(mb, mass, inertia);
+    let n = tree.ndofs();
+    let v: Vec<f64> = mb.generalized_velocity().iter().copied().collect();
+    tree.update_kinematics(mb, &v);
+    let mut wrenches = vec![Vector6::zeros(); n_links];
+    for (b, (f, t)) in forces(m).iter().enumerate() {
+        let link = world.links[b];
+        wrenches[link] = body_wrench(&tree.link_com(link), f, t);
+    }
+    let (mut extra, mut force) = (vec![0.0; n], vec![0.0; n]);
+    for link in mb.links() {
+        let joint = link.joint();
+        let locked = joint.data.locked_axes.bits();
+        let mut k = link.assembly_id();
+        for axis in 0..6 {
+            if (locked >> axis) & 1 == 0 {
+                let (stiffness, rest) = joint.spring(axis);
+                extra[k] = dt * mb.damping()[k] + dt * dt * stiffness;
+                force[k] = -mb.damping()[k] * v[k]
+                    - stiffness * (joint.coords()[axis] - rest)
+                    - dt * stiffness * v[k];
+                k += 1;
+            }
+        }
+    }
+    let matrix = tree.mass_matrix(&extra);
+    let mut bias = vec![0.0; n];
+    tree.bias_forces(&to_na(world.gravity), &wrenches, &mut bias);
+    for (f, b) in force.iter_mut().zip(&bias) {
+        *f -= b;
+    }
+    tree.solve(&mut force);
+    (force, matrix)
+}
+
+fn relative_difference(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0.0f64, |s, x| s.max(x.abs()));
+    a.iter().zip(b).fold(0.0f64, |e, (x, y)| e.max((x - y).abs())) / scale
+}
+
+/// Richardson extrapolation to dt → 0 of a first-order quantity: 2·a(h/2) − a(h).
+fn extrapolated(f: impl Fn(f64) -> Vec<f64>, h: f64) -> Vec<f64> {
+    let (coarse, fine) = (f(h), f(0.5 * h));
+    fine.iter().zip(&coarse).map(|(a, b)| 2.0 * a - b).collect()
+}
+
+fn compare(path: &str, time: f64) {
+    let m = reference(path);
+    let world = world_after(&m, time);
+    let dt = m.time_step;
+    let (_, rapier_mass) = rapier_step(&world, &m, dt);
+    let (_, own_mass) = own_step(&world, &m, dt);
+    let mass_error = relative_difference(&own_mass, &rapier_mass);
+    // rapier's accelerations take the Coriolis and gyroscopic terms semi-implicitly (an O(dt)
+    // change); both sides are extrapolated to dt → 0, where they must agree.
+    let h = 2.5e-7;
+    let rapier_acc = extrapolated(|dt| rapier_step(&world, &m, dt).0, h);
+    let own_acc = extrapolated(|dt| own_step(&world, &m, dt).0, h);
+    let acc_error = relative_difference(&own_acc, &rapier_acc);
+    let (same_dt_rapier, same_dt_own) = (rapier_step(&world, &m, dt).0, own_step(&world, &m, dt).0);
+    eprintln!(
+        "{path} at {time} s: mass matrix {mass_error:.2e}, accelerations {acc_error:.2e} \
+         (dt -> 0), {:.2e} at dt {dt} s",
+        relative_difference(&same_dt_own, &same_dt_rapier)
+    );
+    assert!(mass_error < 1e-10, "mass matrix off by {mass_error:e}");
+    assert!(acc_error < 1e-10, "accelerations off by {acc_error:e}");
+}
+
+#[test]
+fn mass_matrix_and_accelerations_equal_rapiers() {
+    for path in ["scenarios/models/baseline.ron", "scenarios/models/prosthesis.ron"] {
+        compare(path, 0.0);
+        compare(path, 0.6);
+    }
+}
