@@ -205,10 +205,18 @@ impl MuscleParams {
     }
 
     /// Backward-Euler fibre length (m) at MTU length `l_mtu` (m) and activation `a` by
-    /// `iterations` Newton steps on the force balance F_T(l) = F_M(l, (l − l_prev)/dt)·cos α(l),
-    /// starting from the previous length `previous` (m), with the analytic slope and every iterate
-    /// kept inside the feasible fibre lengths.
-    fn newton_length(&self, a: f64, l_mtu: f64, previous: f64, dt: f64, iterations: usize) -> f64 {
+    /// `iterations` Newton steps on the force balance F_T(l) = F_M(l, (l − l_prev)/dt)·cos α(l)
+    /// (`previous`: l_prev, m), starting from `start` (m), with the analytic slope and every
+    /// iterate kept inside the feasible fibre lengths.
+    fn newton_length(
+        &self,
+        a: f64,
+        l_mtu: f64,
+        previous: f64,
+        start: f64,
+        dt: f64,
+        iterations: usize,
+    ) -> f64 {
         let min = self.min_fibre_length();
         let max = (l_mtu * l_mtu + self.fibre_height * self.fibre_height)
             .sqrt()
@@ -218,7 +226,7 @@ impl MuscleParams {
             self.velocity_scale,
             self.fibre_height * self.fibre_height,
         );
-        let mut l = previous.clamp(min, max);
+        let mut l = start.clamp(min, max);
         for _ in 0..iterations {
             let cos = self.cos_pennation(l);
             let strain = (l_mtu - l * cos - self.slack_length) / self.slack_length;
@@ -319,6 +327,9 @@ pub struct MuscleState {
     pub activation: f64,
     /// Fibre length l_CE in m.
     pub fibre_length: f64,
+    /// Fibre lengthening velocity of the last step in m/s (the Newton solver's start is the
+    /// length extrapolated with it).
+    pub fibre_velocity: f64,
 }
 
 impl MuscleState {
@@ -332,6 +343,7 @@ impl MuscleState {
         Self {
             activation: a,
             fibre_length,
+            fibre_velocity: 0.0,
         }
     }
 
@@ -361,14 +373,20 @@ impl MuscleState {
                 FibreSolver::Bracketed => {
                     p.equilibrium_length(a, l_end, Some(previous), |l| (l - previous) / dt)
                 }
-                FibreSolver::Newton { iterations } => {
-                    p.newton_length(a, l_end, previous, dt, iterations)
-                }
+                FibreSolver::Newton { iterations } => p.newton_length(
+                    a,
+                    l_end,
+                    previous,
+                    previous + self.fibre_velocity * dt,
+                    dt,
+                    iterations,
+                ),
             };
             (l_ce, (l_ce - previous) / dt)
         };
         let (force, active) = p.mtu_force(a, l_end, l_ce, v_ce);
         self.fibre_length = l_ce;
+        self.fibre_velocity = v_ce;
         MuscleOutput {
             excitation: u,
             activation: a,

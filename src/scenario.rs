@@ -1260,9 +1260,10 @@ impl Scenario {
     /// the step is the usual one). Refused unless 0 < `time_step` <= 0.01 s, the bound a model
     /// file's step has.
     pub fn with_time_step(mut self, time_step: f64) -> Result<Self, String> {
-        if !(time_step > 0.0 && time_step <= 0.01) {
+        use crate::model::load::{MAX_TIME_STEP, MIN_TIME_STEP};
+        if !(MIN_TIME_STEP..=MAX_TIME_STEP).contains(&time_step) {
             return Err(format!(
-                "time step {time_step} s: expected more than 0 and at most 0.01 s"
+                "time step {time_step} s: expected between {MIN_TIME_STEP} and {MAX_TIME_STEP} s"
             ));
         }
         for model in std::iter::once(&mut self.model).chain(&mut self.also_models) {

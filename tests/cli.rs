@@ -339,9 +339,9 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
 
     // --time-step: the model's own step gives the same bits, half of it another score; a step
     // out of range is refused.
-    let own = eval("eval-own-step", &["--time-step", "0.00025"]);
+    let own = eval("eval-own-step", &["--time-step", "0.001"]);
     assert_eq!(own["total"], score["total"]);
-    let half = eval("eval-half-step", &["--time-step", "0.000125"]);
+    let half = eval("eval-half-step", &["--time-step", "0.0005"]);
     assert_ne!(half["total"], score["total"]);
     assert!((time(&half) - 0.25).abs() < 1e-9, "{half}");
     let at_step = |out: &str, step: &str| {
@@ -354,14 +354,20 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
             step,
         ])
     };
-    let printed = at_step("eval-half-step", "0.000125");
+    let printed = at_step("eval-half-step", "0.0005");
     assert!(
         String::from_utf8_lossy(&printed.stdout)
-            .contains("time step 1.25e-4 s (--time-step; the model's own is 2.5e-4 s)")
+            .contains("time step 5e-4 s (--time-step; the model's own is 1e-3 s)"),
+        "{}",
+        String::from_utf8_lossy(&printed.stdout)
     );
-    let bad = at_step("eval-bad", "0.1");
-    assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("at most 0.01 s"));
+    for step in ["0.0051", "0.000009"] {
+        let bad = at_step("eval-bad", step);
+        assert!(!bad.status.success());
+        assert!(
+            String::from_utf8_lossy(&bad.stderr).contains("expected between 0.00001 and 0.005 s")
+        );
+    }
 }
 
 /// A chained sweep of two points small enough for a test, named `name` under `root`, with

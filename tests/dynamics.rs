@@ -6,18 +6,22 @@ mod common;
 use common::model;
 use rapier3d_f64::na::{Vector3, Vector6};
 use rapier3d_f64::prelude::PhysicsPipeline;
+use std::sync::Arc;
 use sts_opt::bench::BenchPattern;
-use sts_opt::model::{Dynamics, Model};
+use sts_opt::evaluate::Evaluator;
+use sts_opt::model::{DofKind, Dynamics, FibreSolver, FrictionIntegration, Model};
+use sts_opt::output::Table;
+use sts_opt::params::ParFile;
+use sts_opt::scenario::load_scenario;
+use sts_opt::sim::Simulation;
 use sts_opt::sim::dynamics::{TreeDynamics, body_wrench};
 use sts_opt::sim::world::{World, to_glam, to_na};
-use sts_opt::sim::Simulation;
-use std::sync::Arc;
 
 /// The model with rapier's dynamics at its own time step (to reach the states compared).
 fn reference(path: &str) -> Arc<Model> {
     let mut m = (*model(path)).clone();
     m.dynamics = Dynamics::Rapier;
-    m.friction_integration = sts_opt::model::FrictionIntegration::Explicit;
+    m.friction_integration = FrictionIntegration::Explicit;
     Arc::new(m)
 }
 
@@ -37,8 +41,16 @@ fn forces(m: &Model) -> Vec<(Vector3<f64>, Vector3<f64>)> {
         .map(|b| {
             let x = b as f64;
             (
-                Vector3::new(30.0 * (0.7 * x).sin(), 50.0 * (1.3 * x).cos(), 20.0 * (2.1 * x).sin()),
-                Vector3::new(4.0 * (0.4 * x).cos(), 3.0 * (1.7 * x).sin(), 5.0 * (0.9 * x).cos()),
+                Vector3::new(
+                    30.0 * (0.7 * x).sin(),
+                    50.0 * (1.3 * x).cos(),
+                    20.0 * (2.1 * x).sin(),
+                ),
+                Vector3::new(
+                    4.0 * (0.4 * x).cos(),
+                    3.0 * (1.7 * x).sin(),
+                    5.0 * (0.9 * x).cos(),
+                ),
             )
         })
         .collect()
@@ -78,7 +90,10 @@ fn rapier_step(world: &World, m: &Model, dt: f64) -> (Vec<f64>, Vec<f64>) {
     lu.p().inv_permute_rows(&mut h);
     let n = mb.ndofs();
     let mass = (0..n * n).map(|i| h[(i / n, i % n)]).collect();
-    (mb.generalized_acceleration().iter().copied().collect(), mass)
+    (
+        mb.generalized_acceleration().iter().copied().collect(),
+        mass,
+    )
 }
 
 /// Our generalised acceleration and M̃ for the same world, forces and `dt`.
@@ -127,7 +142,10 @@ fn own_step(world: &World, m: &Model, dt: f64) -> (Vec<f64>, Vec<f64>) {
 
 fn relative_difference(a: &[f64], b: &[f64]) -> f64 {
     let scale = b.iter().fold(0.0f64, |s, x| s.max(x.abs()));
-    a.iter().zip(b).fold(0.0f64, |e, (x, y)| e.max((x - y).abs())) / scale
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |e, (x, y)| e.max((x - y).abs()))
+        / scale
 }
 
 /// Richardson extrapolation to dt → 0 of a first-order quantity: 2·a(h/2) − a(h).
@@ -161,8 +179,171 @@ fn compare(path: &str, time: f64) {
 
 #[test]
 fn mass_matrix_and_accelerations_equal_rapiers() {
-    for path in ["scenarios/models/baseline.ron", "scenarios/models/prosthesis.ron"] {
+    for path in [
+        "scenarios/models/baseline.ron",
+        "scenarios/models/prosthesis.ron",
+    ] {
         compare(path, 0.0);
         compare(path, 0.6);
     }
+}
+
+/// An integration setting to simulate with.
+#[derive(Clone, Copy, Debug)]
+struct Integration {
+    dt: f64,
+    dynamics: Dynamics,
+    friction: FrictionIntegration,
+    fibre: FibreSolver,
+}
+
+/// The explicit reference: rapier's pipeline, explicit contacts, bracketed fibres, 0.0625 ms.
+const REFERENCE: Integration = Integration {
+    dt: 0.0000625,
+    dynamics: Dynamics::Rapier,
+    friction: FrictionIntegration::Explicit,
+    fibre: FibreSolver::Bracketed,
+};
+
+/// The fast step at `dt` s.
+fn fast(dt: f64) -> Integration {
+    Integration {
+        dt,
+        dynamics: Dynamics::Crba,
+        friction: FrictionIntegration::Implicit,
+        fibre: FibreSolver::Newton { iterations: 3 },
+    }
+}
+
+fn with_integration(m: &Model, i: Integration) -> Arc<Model> {
+    let mut m = m.clone();
+    m.time_step = i.dt;
+    m.dynamics = i.dynamics;
+    m.friction_integration = i.friction;
+    m.fibre_solver = i.fibre;
+    Arc::new(m)
+}
+
+/// The committed result `results/<name>` simulated to 1.0 s with `integration`: its trajectory
+/// sampled every millisecond and its friction reversals.
+fn committed_rise(name: &str, integration: Integration) -> (Table, u64) {
+    let path = common::path(&format!("results/{name}/scenario.ron"));
+    let mut s = load_scenario(&path, &["objective.duration=1.0".to_string()]).unwrap();
+    s.model = with_integration(&s.model, integration);
+    for also in s.also_models.iter_mut() {
+        *also = with_integration(also, integration);
+    }
+    let par = format!("results/{name}/best.par");
+    let text = std::fs::read_to_string(common::path(&par)).unwrap();
+    let (x, missing) = s.params.values_from(&ParFile::parse(&text, &par).unwrap());
+    assert!(missing.is_empty(), "{missing:?}");
+    let every = (0.001 / integration.dt).round() as u64;
+    let (score, table) = Evaluator::new(s).evaluate_recorded(&x, every);
+    (table, score.friction_reversals)
+}
+
+/// How far a trajectory is from the reference up to `until` s.
+struct Difference {
+    /// Largest pelvis translation difference (m).
+    pelvis: f64,
+    /// Largest joint angle difference (rad) and its DoF.
+    joint: f64,
+    worst_joint: String,
+    /// Each foot's vertical impulse, relative difference.
+    impulse: [f64; 2],
+}
+
+fn trajectory_difference(a: &Table, reference: &Table, model: &Model, until: f64) -> Difference {
+    let mut d = Difference {
+        pelvis: 0.0,
+        joint: 0.0,
+        worst_joint: String::new(),
+        impulse: [0.0; 2],
+    };
+    let mut impulse = [(0.0, 0.0); 2];
+    for (ra, rb) in a
+        .rows
+        .iter()
+        .zip(&reference.rows)
+        .take_while(|(r, _)| r[0] <= until + 1e-9)
+    {
+        assert!((ra[0] - rb[0]).abs() < 1e-9, "sampled at the same times");
+        for dof in &model.dofs {
+            let c = a.column(&dof.name).unwrap();
+            let e = (ra[c] - rb[c]).abs();
+            if dof.kind == DofKind::Translation {
+                d.pelvis = d.pelvis.max(e);
+            } else if e > d.joint {
+                d.joint = e;
+                d.worst_joint = dof.name.clone();
+            }
+        }
+        for (k, foot) in ["foot_r", "foot_l"].iter().enumerate() {
+            let c = a.column(&format!("{foot}_force_y")).unwrap();
+            impulse[k].0 += ra[c] * 0.001;
+            impulse[k].1 += rb[c] * 0.001;
+        }
+    }
+    for (k, (x, y)) in impulse.iter().enumerate() {
+        d.impulse[k] = ((x - y) / y).abs();
+    }
+    d
+}
+
+/// Asserts the fast step's accuracy: over 0–1.0 s the pelvis within 1 mm and every joint within
+/// 1° of the reference, each foot's vertical impulse within 1 %, at most 10 friction reversals.
+fn assert_close(what: &str, fast_run: (Table, u64), reference: &Table, model: &Model) {
+    let (table, reversals) = fast_run;
+    let d = trajectory_difference(&table, reference, model, 1.0);
+    eprintln!(
+        "{what}, 0-1 s against 0.0625 ms: pelvis {:.3} mm, joint {:.3} deg ({}), vertical \
+         impulse {:.3} % / {:.3} %, {reversals} friction reversals",
+        d.pelvis * 1e3,
+        d.joint.to_degrees(),
+        d.worst_joint,
+        d.impulse[0] * 100.0,
+        d.impulse[1] * 100.0
+    );
+    assert!(d.pelvis < 1e-3, "{what}: pelvis {} mm", d.pelvis * 1e3);
+    assert!(
+        d.joint.to_degrees() < 1.0,
+        "{what}: {} {} deg",
+        d.worst_joint,
+        d.joint.to_degrees()
+    );
+    assert!(
+        d.impulse.iter().all(|&e| e < 0.01),
+        "{what}: impulses {:?}",
+        d.impulse
+    );
+    assert!(reversals <= 10, "{what}: {reversals} friction reversals");
+}
+
+#[test]
+fn the_committed_baseline_rise_at_one_millisecond_follows_a_fine_explicit_step() {
+    let (reference, _) = committed_rise("baseline", REFERENCE);
+    let model = load_scenario(&common::path("results/baseline/scenario.ron"), &[])
+        .unwrap()
+        .model;
+    assert_close(
+        "baseline at 1 ms",
+        committed_rise("baseline", fast(0.001)),
+        &reference,
+        &model,
+    );
+}
+
+/// The committed prosthesis rise keeps its intact foot tapping in a reflex clonus (about 10 Hz)
+/// while seated; the fast step holds that oscillation's phase to 1° at 0.5 ms, not at 1 ms.
+#[test]
+fn the_committed_prosthesis_rise_at_half_a_millisecond_follows_a_fine_explicit_step() {
+    let (reference, _) = committed_rise("prosthesis", REFERENCE);
+    let path = common::path("results/prosthesis/scenario.ron");
+    let model = load_scenario(&path, &[]).unwrap().model;
+    assert_close(
+        "prosthesis at 0.5 ms",
+        committed_rise("prosthesis", fast(0.0005)),
+        &reference,
+        &model,
+    );
 }

@@ -228,19 +228,46 @@ fn garbage_never_panics() {
     );
 }
 
+/// Integration settings that cannot work together, or out of range, are refused at their field.
 #[test]
-fn implicit_friction_needs_the_multibody_formulation() {
-    let e = error_for(
-        "implicit.ron",
-        "joints: Multibody)",
-        "joints: Impulse, friction: Implicit)",
-    );
-    assert!(
-        e.contains("`friction: Implicit` needs `joints: Multibody`"),
-        "{e}"
-    );
-    let line = line_of(&base_text(), "integration: (time_step");
-    assert!(e.contains(&format!(":{line}:")), "{e}");
+fn integration_settings_are_checked_at_their_field() {
+    for (name, from, to, message) in [
+        (
+            "implicit.ron",
+            "dynamics: Crba",
+            "dynamics: Rapier",
+            "`friction: Implicit` needs `dynamics: Crba`",
+        ),
+        (
+            "crba_impulse.ron",
+            "joints: Multibody",
+            "joints: Impulse",
+            "`dynamics: Crba` needs `joints: Multibody`",
+        ),
+        (
+            "substeps.ron",
+            "substeps: 1,",
+            "substeps: 65,",
+            "`substeps` must be between 1 and 64, found 65",
+        ),
+        (
+            "newton.ron",
+            "Newton(iterations: 3)",
+            "Newton(iterations: 0)",
+            "must be between 1 and 10, found 0",
+        ),
+        (
+            "dynamics_name.ron",
+            "dynamics: Crba",
+            "dynamics: Featherstone",
+            "Featherstone",
+        ),
+    ] {
+        let e = error_for(name, from, to);
+        assert!(e.contains(message), "{name}: {e}");
+        let line = line_of(&base_text(), from);
+        assert!(e.contains(&format!("{name}:{line}:")), "{name}: {e}");
+    }
 }
 
 #[test]
@@ -253,15 +280,20 @@ fn a_patch_changes_only_the_integration_settings_it_names() {
     assert_eq!(m.substeps, base.substeps);
     assert_eq!(m.joint_formulation, base.joint_formulation);
     assert_eq!(m.friction_integration, base.friction_integration);
+    assert_eq!(m.dynamics, base.dynamics);
+    assert_eq!(m.fibre_solver, base.fibre_solver);
     let p = patch_on_baseline("dt_bad.ron", "integration: (time_step: 0.1, substep: 2)");
     let e = load_model(&p).unwrap_err().to_string();
     assert!(e.contains("dt_bad.ron:2:") && e.contains("substep"), "{e}");
-    let p = patch_on_baseline("dt_long.ron", "integration: (time_step: 0.1)");
-    let e = load_model(&p).unwrap_err().to_string();
-    assert!(
-        e.contains("dt_long.ron:2:") && e.contains("too long"),
-        "{e}"
-    );
+    for (name, dt) in [("dt_long.ron", "0.0051"), ("dt_short.ron", "0.000009")] {
+        let p = patch_on_baseline(name, &format!("integration: (time_step: {dt})"));
+        let e = load_model(&p).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("{name}:2:17:"))
+                && e.contains("must be between 0.00001 and 0.005 s"),
+            "{e}"
+        );
+    }
 }
 
 /// A patch can set the friction transition velocity (the creep of a contact under shear scales

@@ -6,9 +6,9 @@ use common::{HoldController, model};
 use nalgebra::Vector3;
 use sts_opt::controller::ConstantExcitation;
 use sts_opt::evaluate::Evaluator;
-use sts_opt::model::FrictionIntegration;
 use sts_opt::model::JointFormulation;
 use sts_opt::model::PassiveJoint;
+use sts_opt::model::{Dynamics, FibreSolver, FrictionIntegration};
 use sts_opt::objective::DivergenceSpec;
 use sts_opt::params::ParFile;
 use sts_opt::scenario::load_scenario;
@@ -408,6 +408,12 @@ fn baseline_with(dt: f64, friction: FrictionIntegration, par: &str) -> (Evaluato
     let mut m = (*s.model).clone();
     m.time_step = dt;
     m.friction_integration = friction;
+    // Explicit contacts on the reference step (rapier's pipeline, bracketed fibres); implicit
+    // ones on the fast step.
+    if friction == FrictionIntegration::Explicit {
+        m.dynamics = Dynamics::Rapier;
+        m.fibre_solver = FibreSolver::Bracketed;
+    }
     s.model = std::sync::Arc::new(m);
     let text = std::fs::read_to_string(common::path(par)).unwrap();
     let (x, missing) = s.params.values_from(&ParFile::parse(&text, par).unwrap());
@@ -425,7 +431,8 @@ fn standing_candidate_reversals(dt: f64, friction: FrictionIntegration) -> (u64,
 
 #[test]
 fn standing_feet_chatter_at_half_a_millisecond_and_not_at_the_model_time_step() {
-    let model_dt = model("scenarios/models/baseline.ron").time_step;
+    // The reference step the committed baseline result was found at (explicit contacts).
+    let model_dt = model("scenarios/models/baseline_rapier_250us.ron").time_step;
     let (at_model, t_model) = standing_candidate_reversals(model_dt, FrictionIntegration::Explicit);
     let (at_half_ms, t_half) = standing_candidate_reversals(0.0005, FrictionIntegration::Explicit);
     eprintln!(

@@ -1284,7 +1284,9 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         ));
     }
     use crate::model::{Dynamics, FibreSolver, FrictionIntegration, JointFormulation};
-    if s.integration.dynamics == Dynamics::Crba && s.integration.joints != JointFormulation::Multibody {
+    if s.integration.dynamics == Dynamics::Crba
+        && s.integration.joints != JointFormulation::Multibody
+    {
         c.error(
             sources.field(int_at, "dynamics"),
             "integration: `dynamics: Crba` needs `joints: Multibody` (it works on the multibody's tree)".into(),

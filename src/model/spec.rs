@@ -361,23 +361,21 @@ pub enum JointFormulation {
 }
 
 /// How the contacts' friction force enters a time step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum FrictionIntegration {
     /// The Hunt–Crossley and Hollars forces of the step's start velocity (methods §2 as written).
     /// Needs a short step: a loaded foot's friction chatters above about 0.25 ms.
-    #[default]
     Explicit,
-    /// Linearly implicit: every penetrating pair's normal damping, stiffness and friction (as a
-    /// damper of its secant slope) act on the end-of-step velocity, all pairs solved together in
+    /// Linearly implicit: every penetrating pair's normal damping and friction (as a damper of
+    /// its secant slope) act on the end-of-step velocity, all pairs solved together in
     /// the same step through their effective inverse mass J·M̃⁻¹·Jᵀ. Needs `dynamics: Crba`.
     Implicit,
 }
 
 /// Who computes the skeleton's dynamics each step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Dynamics {
     /// rapier's own `PhysicsPipeline::step` (dense mass matrix, LU, its integrator): the reference.
-    #[default]
     Rapier,
     /// Our step on rapier's multibody data: Composite-Rigid-Body mass matrix with the implicit
     /// damping and spring diagonal, tree-sparse LᵀDL, Newton–Euler bias forces, semi-implicit
@@ -387,10 +385,9 @@ pub enum Dynamics {
 
 /// How the fibre length of an elastic-tendon muscle is found each step (backward Euler on the
 /// fibre–tendon force balance).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum FibreSolver {
     /// A bracketed Illinois search to 1e-9 of l_opt (about ten residual evaluations).
-    #[default]
     Bracketed,
     /// Newton's method from the last step's fibre length with the analytic derivative, a fixed
     /// number of iterations (3 match the bracketed search to within the time step's own error).
@@ -400,7 +397,8 @@ pub enum FibreSolver {
     },
 }
 
-/// Time stepping.
+/// Time stepping. Unset fields take the fast step: 1 ms, our own dynamics, linearly implicit
+/// contacts, Newton fibre lengths with 3 iterations.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IntegrationSpec {
@@ -424,9 +422,9 @@ impl Default for IntegrationSpec {
             time_step: 0.001,
             substeps: 1,
             joints: JointFormulation::Multibody,
-            friction: FrictionIntegration::Explicit,
-            dynamics: Dynamics::Rapier,
-            fibre: FibreSolver::Bracketed,
+            friction: FrictionIntegration::Implicit,
+            dynamics: Dynamics::Crba,
+            fibre: FibreSolver::Newton { iterations: 3 },
         }
     }
 }

@@ -111,6 +111,8 @@ pub struct TreeDynamics {
     force: Vec<Vector6<f64>>,
     /// M̃ and then its LᵀDL factor, row-major ndofs × ndofs (only tree entries are read).
     factor: Vec<f64>,
+    /// The DoFs on each link's path to the root, deepest first.
+    link_path: Vec<Vec<usize>>,
 }
 
 impl TreeDynamics {
@@ -157,7 +159,19 @@ impl TreeDynamics {
                 assert!(dof_parent[k] == NONE || dof_parent[k] < k);
             }
         }
+        let link_path = (0..n_links)
+            .map(|id| {
+                let mut path = Vec::new();
+                let mut link = id;
+                while link != NONE {
+                    path.extend((first_dof[link]..first_dof[link] + dof_count[link]).rev());
+                    link = link_parent[link];
+                }
+                path
+            })
+            .collect();
         Self {
+            link_path,
             ndofs,
             link_parent,
             first_dof,
@@ -174,6 +188,11 @@ impl TreeDynamics {
             force: vec![Vector6::zeros(); n_links],
             factor: vec![0.0; ndofs * ndofs],
         }
+    }
+
+    /// The generalised velocities of link `id`'s joint.
+    fn dofs(&self, id: usize) -> std::ops::Range<usize> {
+        self.first_dof[id]..self.first_dof[id] + self.dof_count[id]
     }
 
     /// Number of generalised velocities.
@@ -193,7 +212,8 @@ impl TreeDynamics {
             let rot = UnitQuaternion::new_unchecked(Quaternion::new(r.w, r.x, r.y, r.z))
                 .to_rotation_matrix()
                 .into_inner();
-            let ic = rot * Matrix3::from_diagonal(&self.link_principal_inertia[id]) * rot.transpose();
+            let ic =
+                rot * Matrix3::from_diagonal(&self.link_principal_inertia[id]) * rot.transpose();
             self.inertia[id] = spatial_inertia(self.link_mass[id], &c, &ic);
             self.com[id] = c;
             let jacobian = multibody.body_jacobian(id);
@@ -215,8 +235,9 @@ impl TreeDynamics {
                 NONE => Vector6::zeros(),
                 p => self.velocity[p],
             };
-            for k in self.first_dof[id]..self.first_dof[id] + self.dof_count[id] {
-                v += self.columns[k] * qdot[k];
+            let dofs = self.dofs(id);
+            for (column, q) in self.columns[dofs.clone()].iter().zip(&qdot[dofs]) {
+                v += column * *q;
             }
             self.velocity[id] = v;
         }
@@ -234,8 +255,9 @@ impl TreeDynamics {
         let mut v = Vector6::zeros();
         let mut link = id;
         while link != NONE {
-            for k in self.first_dof[link]..self.first_dof[link] + self.dof_count[link] {
-                v += self.columns[k] * qdot[k];
+            let dofs = self.dofs(link);
+            for (column, q) in self.columns[dofs.clone()].iter().zip(&qdot[dofs]) {
+                v += column * *q;
             }
             link = self.link_parent[link];
         }
@@ -246,8 +268,9 @@ impl TreeDynamics {
     pub fn add_wrench(&self, id: usize, w: &Vector6<f64>, tau: &mut [f64]) {
         let mut link = id;
         while link != NONE {
-            for k in self.first_dof[link]..self.first_dof[link] + self.dof_count[link] {
-                tau[k] += self.columns[k].dot(w);
+            let dofs = self.dofs(link);
+            for (t, column) in tau[dofs.clone()].iter_mut().zip(&self.columns[dofs]) {
+                *t += column.dot(w);
             }
             link = self.link_parent[link];
         }
@@ -346,12 +369,62 @@ impl TreeDynamics {
         }
     }
 
+    /// Writes into `y[k]` (one spatial row per DoF) the half-solve Y = L⁻ᵀ·Ĵᵀ of link `id`'s
+    /// spatial Jacobian Ĵ (row k of Y is a 6-vector: the k-th entry for each unit wrench). Only the
+    /// link's path to the root is written, so that Ĵ_a·M̃⁻¹·Ĵ_bᵀ = Y_aᵀ·D⁻¹·Y_b over the common
+    /// path ([`Self::inverse_mass_block`]).
+    pub fn half_solve_jacobian(&self, id: usize, y: &mut [Vector6<f64>]) {
+        let n = self.ndofs;
+        let h = &self.factor;
+        let path = &self.link_path[id];
+        for &k in path {
+            y[k] = self.columns[k];
+        }
+        for &i in path {
+            let yi = y[i];
+            let mut j = self.dof_parent[i];
+            while j != NONE {
+                y[j] -= yi * h[i * n + j];
+                j = self.dof_parent[j];
+            }
+        }
+    }
+
+    /// Λ_ab = Ĵ_a·M̃⁻¹·Ĵ_bᵀ (6 × 6) from the half-solves of links `a` and `b`
+    /// ([`Self::half_solve_jacobian`]): the coupling of a wrench on `b` to `a`'s acceleration.
+    pub fn inverse_mass_block(
+        &self,
+        a: usize,
+        ya: &[Vector6<f64>],
+        b: usize,
+        yb: &[Vector6<f64>],
+    ) -> Matrix6<f64> {
+        let n = self.ndofs;
+        // Paths run deepest first, so the common ancestors are a common tail.
+        let (pa, pb) = (&self.link_path[a], &self.link_path[b]);
+        let (mut i, mut j) = (pa.len(), pb.len());
+        while i > 0 && j > 0 && pa[i - 1] == pb[j - 1] {
+            i -= 1;
+            j -= 1;
+        }
+        let mut block = Matrix6::zeros();
+        for &k in &pa[i..] {
+            block += ya[k] * (yb[k] / self.factor[k * n + k]).transpose();
+        }
+        block
+    }
+
     /// Recursive Newton–Euler: writes into `tau` the generalised force C(q, q̇)·q̇ + g(q) − Jᵀ·w
     /// that zero acceleration needs, at the last read configuration and velocities, under
     /// gravity `gravity` (m/s², world) with external wrench `wrenches[id]` on each link.
-    pub fn bias_forces(&mut self, gravity: &Vector3<f64>, wrenches: &[Vector6<f64>], tau: &mut [f64]) {
+    pub fn bias_forces(
+        &mut self,
+        gravity: &Vector3<f64>,
+        wrenches: &[Vector6<f64>],
+        tau: &mut [f64],
+    ) {
         let base = spatial(Vector3::zeros(), -gravity);
-        for id in 0..self.link_parent.len() {
+        for (id, wrench) in wrenches.iter().enumerate() {
             let v = self.velocity[id];
             let a = match self.link_parent[id] {
                 NONE => {
@@ -368,12 +441,13 @@ impl TreeDynamics {
             };
             self.acceleration[id] = a;
             let inertia = &self.inertia[id];
-            self.force[id] = inertia * a + cross_force(&v, &(inertia * v)) - wrenches[id];
+            self.force[id] = inertia * a + cross_force(&v, &(inertia * v)) - wrench;
         }
         for id in (0..self.link_parent.len()).rev() {
             let f = self.force[id];
-            for k in self.first_dof[id]..self.first_dof[id] + self.dof_count[id] {
-                tau[k] = self.columns[k].dot(&f);
+            let dofs = self.dofs(id);
+            for (t, column) in tau[dofs.clone()].iter_mut().zip(&self.columns[dofs]) {
+                *t = column.dot(&f);
             }
             let p = self.link_parent[id];
             if p != NONE {

@@ -8,15 +8,18 @@
 //!
 //! f = f* + G·(u − u*),  u = u* + dt·W·f,  W = J·M̃⁻¹·Jᵀ,
 //!
-//! so (I − dt·G·W)·f = f*. G holds the normal damping and the stiffness made implicit through the
-//! end-of-step depth (−1.5·c·k·d^{3/2} − dt·1.5·k·√d·(1 + 1.5·c·ḋ)) and the friction as a damper of
-//! its secant slope F_n·μ(s)/s acting on the end-of-step slip. The system is solved, the secant
+//! so (I − dt·G·W)·f = f*, solved here in the spatial velocities V_b of the contact bodies (six
+//! unknowns a body instead of three a pair): with u_i = P(p_i)·V_b, the wrench on body c is
+//! w_c = w⁰_c + K_c·V_c (K_c = Σ P_iᵀ·G_i·P_i), and (I − dt·Λ·K)·V = V* + dt·Λ·w⁰. G holds the normal damping −1.5·c·k·d^{3/2} (the Hunt–Crossley force
+//! is linear in the normal velocity, so this part is exact; the depth is the step's start, as for
+//! every position force of semi-implicit Euler) and the friction as a damper of its secant slope
+//! F_n·μ(s)/s acting on the end-of-step slip. The system is solved, the secant
 //! slopes and normal forces refreshed from the solution and solved again; a pair whose solved
 //! normal force would pull is released and the system solved once more.
 //!
-//! W is formed per contact body: Φ_b = M̃⁻¹·Ĵ_bᵀ (six sparse solves, Ĵ_b the body's spatial
-//! Jacobian), Λ_ab = Ĵ_a·Φ_b, and W_ij = P(p_i)·Λ·P(p_j)ᵀ for points p_i, p_j. All buffers are sized
-//! once.
+//! W is formed per contact body: with M̃ = Lᵀ·D·L, Λ_ab = Ĵ_a·M̃⁻¹·Ĵ_bᵀ = Y_aᵀ·D⁻¹·Y_b from the
+//! half-solves Y_b = L⁻ᵀ·Ĵ_bᵀ (each touching only the body's path to the root; Ĵ_b the body's
+//! spatial Jacobian). All buffers are sized once.
 
 use super::dynamics::{TreeDynamics, point_velocity, point_wrench};
 use crate::contact::{PairProperties, friction_coefficient};
@@ -49,21 +52,26 @@ pub struct ImplicitContact {
     /// Distinct contact links of this step and, per pair, its index among them.
     links: Vec<usize>,
     pair_body: Vec<usize>,
-    /// Φ_b columns: `links.len() × 6` vectors of ndofs.
-    phi: Vec<f64>,
+    /// Half-solves Y_b = L⁻ᵀ·Ĵ_bᵀ, ndofs spatial rows per contact body.
+    half_solves: Vec<Vector6<f64>>,
     /// Λ_ab blocks, `links.len()²`.
     lambda: Vec<Matrix6<f64>>,
+    /// Free spatial velocity V* of each contact body, and the solved V.
+    free_body_velocity: Vec<Vector6<f64>>,
+    body_velocity: Vec<Vector6<f64>>,
     /// Free point velocities u* and, per pair, the linearisation (f*, G).
     free_velocity: Vec<Vector3<f64>>,
     linear_force: Vec<Vector3<f64>>,
     slope: Vec<Matrix3<f64>>,
     released: Vec<bool>,
-    /// The dense system A·f = b (3m × 3m, row-major) and its solution.
+    /// K_c = Σ P_iᵀ·G_i·P_i and w⁰_c = Σ P_iᵀ·(f*_i − G_i·u*_i) per contact body.
+    body_stiffness: Vec<Matrix6<f64>>,
+    body_base_wrench: Vec<Vector6<f64>>,
+    /// The dense system A·x = b (6·bodies square, row-major).
     a: Vec<f64>,
     b: Vec<f64>,
-    w: Vec<Matrix3<f64>>,
-    /// End-of-step point velocities the friction's secant is taken at.
-    end_velocity: Vec<Vector3<f64>>,
+    /// The contacts' generalised force, then M̃⁻¹ of it.
+    generalised: Vec<f64>,
 }
 
 /// μ(s)/s of the Hollars law (1/(m/s)), finite at s = 0: the friction's secant damping per
@@ -77,25 +85,44 @@ fn friction_secant(props: &PairProperties, slip: f64, v_t: f64) -> f64 {
     }
 }
 
+/// `P(p)` as a 3 × 6 matrix: the velocity of point `p` for a spatial velocity `[ω; v_O]`.
+fn point_map(p: &Vector3<f64>) -> rapier3d_f64::na::Matrix3x6<f64> {
+    let mut m = rapier3d_f64::na::Matrix3x6::zeros();
+    // u = v_O + ω × p = v_O − [p]×·ω.
+    m[(0, 1)] = p.z;
+    m[(0, 2)] = -p.y;
+    m[(1, 0)] = -p.z;
+    m[(1, 2)] = p.x;
+    m[(2, 0)] = p.y;
+    m[(2, 1)] = -p.x;
+    m[(0, 3)] = 1.0;
+    m[(1, 4)] = 1.0;
+    m[(2, 5)] = 1.0;
+    m
+}
+
 impl ImplicitContact {
     /// Buffers for up to `max_pairs` pairs on up to `max_bodies` bodies of an `ndofs` tree.
     pub fn new(max_pairs: usize, max_bodies: usize, ndofs: usize) -> Self {
-        let m = 3 * max_pairs;
+        let size = 6 * max_bodies;
         Self {
             pairs: Vec::with_capacity(max_pairs),
             forces: Vec::with_capacity(max_pairs),
             links: Vec::with_capacity(max_bodies),
             pair_body: Vec::with_capacity(max_pairs),
-            phi: vec![0.0; max_bodies * 6 * ndofs],
+            half_solves: vec![Vector6::zeros(); max_bodies * ndofs],
             lambda: vec![Matrix6::zeros(); max_bodies * max_bodies],
+            free_body_velocity: Vec::with_capacity(max_bodies),
+            body_velocity: Vec::with_capacity(max_bodies),
             free_velocity: Vec::with_capacity(max_pairs),
             linear_force: Vec::with_capacity(max_pairs),
             slope: Vec::with_capacity(max_pairs),
             released: Vec::with_capacity(max_pairs),
-            a: vec![0.0; m * m],
-            b: vec![0.0; m],
-            w: Vec::with_capacity(max_pairs * max_pairs),
-            end_velocity: Vec::with_capacity(max_pairs),
+            body_stiffness: vec![Matrix6::zeros(); max_bodies],
+            body_base_wrench: vec![Vector6::zeros(); max_bodies],
+            a: vec![0.0; size * size],
+            b: vec![0.0; size],
+            generalised: vec![0.0; ndofs],
         }
     }
 
@@ -121,58 +148,39 @@ impl ImplicitContact {
             self.pair_body.push(b);
         }
         let nb = self.links.len();
-        // Φ_b = M̃⁻¹ Ĵ_bᵀ, column e the response to a unit wrench along spatial axis e.
+        // Λ_ab = Ĵ_a·M̃⁻¹·Ĵ_bᵀ = Y_aᵀ·D⁻¹·Y_b from the half-solves Y_b = L⁻ᵀ·Ĵ_bᵀ.
         for (b, &link) in self.links.iter().enumerate() {
-            for e in 0..6 {
-                let column = &mut self.phi[(b * 6 + e) * n..(b * 6 + e + 1) * n];
-                column.fill(0.0);
-                let mut unit = Vector6::zeros();
-                unit[e] = 1.0;
-                tree.add_wrench(link, &unit, column);
-                tree.solve(column);
-            }
+            tree.half_solve_jacobian(link, &mut self.half_solves[b * n..(b + 1) * n]);
         }
-        for (a, &link) in self.links.iter().enumerate() {
-            for b in 0..nb {
-                let mut block = Matrix6::zeros();
-                for e in 0..6 {
-                    let column = &self.phi[(b * 6 + e) * n..(b * 6 + e + 1) * n];
-                    block.set_column(e, &tree.link_velocity_of(link, column));
-                }
+        for (a, &link_a) in self.links.iter().enumerate() {
+            for (b, &link_b) in self.links.iter().enumerate().skip(a) {
+                let block = tree.inverse_mass_block(
+                    link_a,
+                    &self.half_solves[a * n..(a + 1) * n],
+                    link_b,
+                    &self.half_solves[b * n..(b + 1) * n],
+                );
                 self.lambda[a * nb + b] = block;
+                self.lambda[b * nb + a] = block.transpose();
             }
         }
-        // W_ij = P(p_i)·Λ·P(p_j)ᵀ, column c the point velocity for a unit force along axis c.
-        self.w.clear();
-        for i in 0..m {
-            for j in 0..m {
-                let block = &self.lambda[self.pair_body[i] * nb + self.pair_body[j]];
-                let (pi, pj) = (self.pairs[i].point, self.pairs[j].point);
-                let mut wij = Matrix3::zeros();
-                for c in 0..3 {
-                    let mut unit = Vector3::zeros();
-                    unit[c] = 1.0;
-                    let response = block * point_wrench(&pj, &unit);
-                    wij.set_column(c, &point_velocity(&response, &pi));
-                }
-                self.w.push(wij);
-            }
+        self.free_body_velocity.clear();
+        for &link in &self.links {
+            self.free_body_velocity
+                .push(tree.link_velocity_of(link, velocity));
         }
         self.free_velocity.clear();
         for (i, pair) in self.pairs.iter().enumerate() {
-            let v = tree.link_velocity_of(self.links[self.pair_body[i]], velocity);
-            self.free_velocity.push(point_velocity(&v, &pair.point));
+            let v = &self.free_body_velocity[self.pair_body[i]];
+            self.free_velocity.push(point_velocity(v, &pair.point));
         }
         self.released.clear();
         self.released.resize(m, false);
-        // First pass: the friction's secant at the free slip and normal force.
-        self.end_velocity.clear();
-        self.end_velocity.extend_from_slice(&self.free_velocity);
-        self.linearise(dt, v_t, false);
+        // First pass: the friction's secant at the free slip and normal force; second: at the
+        // solved ones.
+        self.linearise(v_t, false);
         self.solve_system(dt);
-        // Second pass: the secant at the solved slip and normal force.
-        self.update_end_velocity(dt);
-        self.linearise(dt, v_t, true);
+        self.linearise(v_t, true);
         self.solve_system(dt);
         let mut release = false;
         for i in 0..m {
@@ -182,40 +190,25 @@ impl ImplicitContact {
             }
         }
         if release {
-            self.linearise(dt, v_t, true);
+            self.linearise(v_t, true);
             self.solve_system(dt);
         }
-        // v⁺ = v* + dt Σ_b Φ_b w_b.
-        for b in 0..nb {
-            let mut wrench = Vector6::zeros();
-            for i in (0..m).filter(|&i| self.pair_body[i] == b) {
-                wrench += point_wrench(&self.pairs[i].point, &self.forces[i]);
-            }
-            for e in 0..6 {
-                let column = &self.phi[(b * 6 + e) * n..(b * 6 + e + 1) * n];
-                for (v, c) in velocity.iter_mut().zip(column) {
-                    *v += dt * wrench[e] * c;
-                }
-            }
+        // v⁺ = v* + dt·M̃⁻¹·Σ Jᵀ·f.
+        let impulse = &mut self.generalised[..n];
+        impulse.fill(0.0);
+        for (pair, f) in self.pairs.iter().zip(&self.forces) {
+            tree.add_wrench(pair.link, &point_wrench(&pair.point, f), impulse);
         }
-    }
-
-    /// End-of-step point velocities of the last solve: u = u* + dt·W·f.
-    fn update_end_velocity(&mut self, dt: f64) {
-        let m = self.pairs.len();
-        for i in 0..m {
-            let mut u = self.free_velocity[i];
-            for j in 0..m {
-                u += self.w[i * m + j] * self.forces[j] * dt;
-            }
-            self.end_velocity[i] = u;
+        tree.solve(impulse);
+        for (v, x) in velocity.iter_mut().zip(impulse.iter()) {
+            *v += dt * x;
         }
     }
 
     /// Sets each pair's linearisation (f*, G) about its free velocity. The friction's secant slope
-    /// F_n·μ(s)/s is taken at `end_velocity`'s slip and, with `refine`, at the last solve's normal
-    /// force (else at the free velocity's).
-    fn linearise(&mut self, dt: f64, v_t: f64, refine: bool) {
+    /// F_n·μ(s)/s is taken, with `refine`, at the last solve's slip and normal force, else at the
+    /// free velocity's.
+    fn linearise(&mut self, v_t: f64, refine: bool) {
         self.linear_force.clear();
         self.slope.clear();
         for i in 0..self.pairs.len() {
@@ -233,54 +226,64 @@ impl ImplicitContact {
             let elastic = k * d * d.sqrt();
             let c = pair.props.dissipation;
             let factor = 1.0 - 1.5 * c * un;
+            // Linear in u_n: exact at the end-of-step velocity; the depth stays the step's start
+            // (semi-implicit Euler, as every other position force).
             let (f_n, normal_slope) = if factor > 0.0 {
-                // F(δ − dt·u_n, u_n) to first order about u*.
-                let stiffness = 1.5 * k * d.sqrt() * factor;
-                let f = elastic * factor - dt * stiffness * un;
-                if f > 0.0 {
-                    (f, -1.5 * c * elastic - dt * stiffness)
-                } else {
-                    (0.0, 0.0)
-                }
+                (elastic * factor, -1.5 * c * elastic)
             } else {
                 (0.0, 0.0)
             };
-            let end = self.end_velocity[i];
-            let slip = (end - n * end.dot(&n)).norm();
-            let load = if refine {
-                self.forces[i].dot(&n).max(0.0)
+            let (end, load) = if refine {
+                let v = &self.body_velocity[self.pair_body[i]];
+                (
+                    point_velocity(v, &pair.point),
+                    self.forces[i].dot(&n).max(0.0),
+                )
             } else {
-                f_n
+                (u, f_n)
             };
+            let slip = (end - n * end.dot(&n)).norm();
             let damping = load * friction_secant(&pair.props, slip, v_t);
             let tangential = Matrix3::identity() - n * n.transpose();
-            self.linear_force
-                .push(n * f_n - tangential * u * damping);
+            self.linear_force.push(n * f_n - tangential * u * damping);
             self.slope
                 .push(n * n.transpose() * normal_slope - tangential * damping);
         }
     }
 
-    /// Solves (I − dt·G·W)·f = f* into `self.forces` by Gaussian elimination with partial
-    /// pivoting.
+    /// Solves (I − dt·Λ·K)·V = V* + dt·Λ·w⁰ for the contact bodies' velocities by Gaussian
+    /// elimination with partial pivoting, then the pair forces f = f* + G·(P·V − u*).
     fn solve_system(&mut self, dt: f64) {
-        let m = self.pairs.len();
-        let size = 3 * m;
+        let nb = self.links.len();
+        let size = 6 * nb;
+        let (stiffness, base) = (&mut self.body_stiffness, &mut self.body_base_wrench);
+        stiffness[..nb].fill(Matrix6::zeros());
+        base[..nb].fill(Vector6::zeros());
+        for (i, pair) in self.pairs.iter().enumerate() {
+            let b = self.pair_body[i];
+            let p = point_map(&pair.point);
+            let g = &self.slope[i];
+            stiffness[b] += p.transpose() * g * p;
+            base[b] += p.transpose() * (self.linear_force[i] - g * self.free_velocity[i]);
+        }
         let a = &mut self.a[..size * size];
-        let b = &mut self.b[..size];
-        for i in 0..m {
-            for j in 0..m {
-                let mut block = -(self.slope[i] * self.w[i * m + j]) * dt;
-                if i == j {
-                    block += Matrix3::identity();
+        let rhs = &mut self.b[..size];
+        for r in 0..nb {
+            let mut right = self.free_body_velocity[r];
+            for c in 0..nb {
+                let lambda = &self.lambda[r * nb + c];
+                right += lambda * base[c] * dt;
+                let mut block = -(lambda * stiffness[c]) * dt;
+                if r == c {
+                    block += Matrix6::identity();
                 }
-                for r in 0..3 {
-                    for c in 0..3 {
-                        a[(3 * i + r) * size + 3 * j + c] = block[(r, c)];
+                for i in 0..6 {
+                    for j in 0..6 {
+                        a[(6 * r + i) * size + 6 * c + j] = block[(i, j)];
                     }
                 }
             }
-            b[3 * i..3 * i + 3].copy_from_slice(self.linear_force[i].as_slice());
+            rhs[6 * r..6 * r + 6].copy_from_slice(right.as_slice());
         }
         for col in 0..size {
             let pivot = (col..size)
@@ -290,7 +293,7 @@ impl ImplicitContact {
                 for c in 0..size {
                     a.swap(col * size + c, pivot * size + c);
                 }
-                b.swap(col, pivot);
+                rhs.swap(col, pivot);
             }
             let diagonal = a[col * size + col];
             for row in col + 1..size {
@@ -299,21 +302,27 @@ impl ImplicitContact {
                     for c in col..size {
                         a[row * size + c] -= factor * a[col * size + c];
                     }
-                    b[row] -= factor * b[col];
+                    rhs[row] -= factor * rhs[col];
                 }
             }
         }
         for row in (0..size).rev() {
-            let mut sum = b[row];
+            let mut sum = rhs[row];
             for c in row + 1..size {
-                sum -= a[row * size + c] * b[c];
+                sum -= a[row * size + c] * rhs[c];
             }
-            b[row] = sum / a[row * size + row];
+            rhs[row] = sum / a[row * size + row];
+        }
+        self.body_velocity.clear();
+        for b in 0..nb {
+            self.body_velocity
+                .push(Vector6::from_column_slice(&rhs[6 * b..6 * b + 6]));
         }
         self.forces.clear();
-        for i in 0..m {
+        for (i, pair) in self.pairs.iter().enumerate() {
+            let u = point_velocity(&self.body_velocity[self.pair_body[i]], &pair.point);
             self.forces
-                .push(Vector3::new(b[3 * i], b[3 * i + 1], b[3 * i + 2]));
+                .push(self.linear_force[i] + self.slope[i] * (u - self.free_velocity[i]));
         }
     }
 }

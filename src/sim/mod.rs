@@ -11,7 +11,7 @@ pub mod implicit_contact;
 pub mod world;
 
 use crate::contact::{self, PairProperties, Penetration};
-use crate::model::{Dynamics, FrictionIntegration, DofKind, Model, PassiveJoint, Shape};
+use crate::model::{DofKind, Dynamics, FrictionIntegration, Model, PassiveJoint, Shape};
 use crate::muscle::{MuscleOutput, MuscleParams, MuscleState};
 use coords::{joint_torque, read_coordinates};
 use dynamics::{TreeDynamics, body_wrench};
@@ -198,7 +198,6 @@ pub const REVERSAL_FORCE_THRESHOLD: f64 = 10.0;
 fn pair_index(contact: usize, end: usize, environment: usize) -> usize {
     (contact * 2 + end) * 2 + environment
 }
-
 
 /// Environment index of the chair in [`pair_index`].
 const CHAIR_ENVIRONMENT: usize = 1;
@@ -399,9 +398,10 @@ impl Simulation {
                     (s.body_angvel[b], s.body_linvel[b]) = crba.tree.link_twist(link);
                 }
             }
-            None => self
-                .world
-                .read_bodies(&mut s.body_poses, &mut s.body_linvel, &mut s.body_angvel),
+            None => {
+                self.world
+                    .read_bodies(&mut s.body_poses, &mut s.body_linvel, &mut s.body_angvel)
+            }
         }
         read_coordinates(
             &self.model,
@@ -540,13 +540,7 @@ impl Simulation {
                             &mut self.friction_reversals,
                         );
                         let arm = pen.point - pose.translation.vector;
-                        add_body_force(
-                            &mut self.world,
-                            &mut self.crba,
-                            c.body,
-                            &f,
-                            &arm.cross(&f),
-                        );
+                        add_body_force(&mut self.world, &mut self.crba, c.body, &f, &arm.cross(&f));
                     }
                 }
             }
@@ -720,7 +714,7 @@ impl Simulation {
             let locked = joint.data.locked_axes.bits();
             let coords = joint.coords();
             let mut k = link.assembly_id();
-            for axis in 0..6 {
+            for (axis, &coordinate) in coords.iter().enumerate() {
                 if (locked >> axis) & 1 != 0 {
                     continue;
                 }
@@ -728,7 +722,7 @@ impl Simulation {
                 let v = crba.velocity[k];
                 crba.extra_diagonal[k] = dt * damping[k] + dt * dt * stiffness + armature[k];
                 crba.force[k] =
-                    -damping[k] * v - stiffness * (coords[axis] - rest) - dt * stiffness * v;
+                    -damping[k] * v - stiffness * (coordinate - rest) - dt * stiffness * v;
                 k += 1;
             }
         }
