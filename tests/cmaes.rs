@@ -72,6 +72,7 @@ fn sphere_ellipsoid_and_rosenbrock_reach_1e_8_in_10_d() {
         ("rosenbrock", 5310.0),
     ] {
         let m = median(evaluations_to_target(function, 7)) as f64;
+        eprintln!("{function}: median {m} evaluations (pycma {reference})");
         assert!(
             m <= 1.2 * reference,
             "{function}: median {m} evaluations vs pycma {reference}"

@@ -192,6 +192,13 @@ pub enum TellError {
     },
 }
 
+/// C^{-1/2}·v = B·(D⁻¹∘(Bᵀ·v)) for C = B·D²·Bᵀ.
+fn whiten(b: &DMatrix<f64>, d: &DVector<f64>, v: &DVector<f64>) -> DVector<f64> {
+    let mut t = b.tr_mul(v);
+    t.component_div_assign(d);
+    b * t
+}
+
 fn reflect(x: f64, lo: f64, hi: f64) -> f64 {
     if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
         return if x < lo {
@@ -262,18 +269,19 @@ impl CmaEs {
         self.free.len()
     }
 
-    /// Samples λ candidates, reflected into the bounds.
+    /// Samples λ candidates, reflected into the bounds: y = B·(D∘z), z standard normal (n² per
+    /// candidate; B and D change only at the lazy eigendecomposition).
     pub fn ask(&mut self) -> Vec<Vec<f64>> {
         let n = self.dim();
-        let bd = &self.b * DMatrix::from_diagonal(&self.d);
         self.pending.clear();
         let mut out = Vec::with_capacity(self.strategy.lambda);
         for _ in 0..self.strategy.lambda {
-            let z = DVector::from_iterator(
+            let mut z = DVector::from_iterator(
                 n,
                 (0..n).map(|_| self.rng.sample::<f64, _>(StandardNormal)),
             );
-            let y = &bd * z;
+            z.component_mul_assign(&self.d);
+            let y = &self.b * z;
             let mut x: Vec<f64> = self.mean.iter().copied().collect();
             for (k, &i) in self.free.iter().enumerate() {
                 x[i] = reflect(
@@ -288,7 +296,8 @@ impl CmaEs {
         out
     }
 
-    /// Updates the distribution from the scores (lower is better) of the last `ask`.
+    /// Updates the distribution from the scores (lower is better) of the last `ask`. Every
+    /// product is a matrix–vector or rank-one update (n² each); C^{-1/2}·v is B·(D⁻¹∘(Bᵀ·v)).
     pub fn tell(&mut self, scores: &[f64]) -> Result<(), TellError> {
         let s = self.strategy.clone();
         if scores.len() != self.pending.len() {
@@ -304,49 +313,52 @@ impl CmaEs {
         let nf = n as f64;
         let mut order: Vec<usize> = (0..scores.len()).collect();
         order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
-        let ys: Vec<&DVector<f64>> = order.iter().map(|&i| &self.pending[i]).collect();
         let mut y_w = DVector::zeros(n);
-        for (k, y) in ys.iter().take(s.mu).enumerate() {
-            y_w.axpy(s.weights[k], y, 1.0);
+        for (k, &i) in order.iter().take(s.mu).enumerate() {
+            y_w.axpy(s.weights[k], &self.pending[i], 1.0);
         }
         for (k, &i) in self.free.iter().enumerate() {
             self.mean[i] += self.sigma * y_w[k];
         }
-        let inv_sqrt =
-            &self.b * DMatrix::from_diagonal(&self.d.map(|d| 1.0 / d)) * self.b.transpose();
-        self.ps =
-            &self.ps * (1.0 - s.cs) + (&inv_sqrt * &y_w) * (s.cs * (2.0 - s.cs) * s.mueff).sqrt();
+        let whitened = whiten(&self.b, &self.d, &y_w);
+        self.ps *= 1.0 - s.cs;
+        self.ps
+            .axpy((s.cs * (2.0 - s.cs) * s.mueff).sqrt(), &whitened, 1.0);
         let ps_norm = self.ps.norm();
         let g = self.generation as f64 + 1.0;
         let h_sigma = ps_norm / (1.0 - (1.0 - s.cs).powf(2.0 * g)).sqrt()
             < (1.4 + 2.0 / (nf + 1.0)) * s.chi_n;
         let h = if h_sigma { 1.0 } else { 0.0 };
-        self.pc = &self.pc * (1.0 - s.cc) + &y_w * (h * (s.cc * (2.0 - s.cc) * s.mueff).sqrt());
+        self.pc *= 1.0 - s.cc;
+        self.pc
+            .axpy(h * (s.cc * (2.0 - s.cc) * s.mueff).sqrt(), &y_w, 1.0);
         let delta_h = (1.0 - h) * s.cc * (2.0 - s.cc);
         let weight_sum: f64 = s.weights.iter().sum();
-        let mut cov = &self.cov * (1.0 + s.c1 * delta_h - s.c1 - s.cmu * weight_sum);
-        cov += &self.pc * self.pc.transpose() * s.c1;
-        for (k, y) in ys.iter().enumerate() {
+        self.cov *= 1.0 + s.c1 * delta_h - s.c1 - s.cmu * weight_sum;
+        self.cov.ger(s.c1, &self.pc, &self.pc, 1.0);
+        for (k, &i) in order.iter().enumerate() {
+            let y = &self.pending[i];
             let mut w = s.weights[k];
             if w < 0.0 {
-                let norm2 = (&inv_sqrt * *y).norm_squared();
+                let norm2 = whiten(&self.b, &self.d, y).norm_squared();
                 w *= nf / norm2.max(1e-300);
             }
             if w != 0.0 {
-                cov += *y * y.transpose() * (s.cmu * w);
+                self.cov.ger(s.cmu * w, y, y, 1.0);
             }
         }
-        self.cov = match s.covariance {
-            Covariance::Full => cov,
-            Covariance::Diagonal => DMatrix::from_diagonal(&cov.diagonal()),
-        };
+        if s.covariance == Covariance::Diagonal {
+            self.cov = DMatrix::from_diagonal(&self.cov.diagonal());
+        }
         self.sigma *= ((s.cs / s.damps) * (ps_norm / s.chi_n - 1.0)).exp();
         self.generation += 1;
         self.evaluations += scores.len() as u64;
         self.pending.clear();
+        // The lazy gap of pycma (`lazy_gap_evals` 0.5): decompose C again once
+        // 0.5·λ/((c1 + cμ)·n) evaluations have passed since the last time.
         if s.covariance == Covariance::Diagonal
             || (self.evaluations - self.eigen_evaluations) as f64
-                > s.lambda as f64 / (s.c1 + s.cmu) / nf / 10.0
+                > 0.5 * s.lambda as f64 / (s.c1 + s.cmu) / nf
         {
             self.update_eigen();
         }
