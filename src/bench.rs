@@ -38,31 +38,55 @@ impl Controller for BenchPattern {
     }
 }
 
-/// Benchmark figures.
+/// Benchmark figures of one model.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
     /// Model name.
     pub model: String,
-    /// Joint formulation used.
+    /// Joint formulation.
     pub joints: String,
-    /// Steps simulated.
+    /// Skeleton dynamics (`Crba` or `Rapier`).
+    pub dynamics: String,
+    /// Contact integration (`Implicit` or `Explicit`).
+    pub friction: String,
+    /// Time step (s).
+    pub dt: f64,
+    /// Steps taken.
     pub steps: u64,
-    /// Simulated time in s.
+    /// Simulated time (s).
     pub simulated_s: f64,
-    /// Wall-clock (one thread) time in s.
+    /// CPU time of the stepping thread (s): what the steps cost, whatever else the machine runs.
+    pub cpu_s: f64,
+    /// Wall-clock time (s), for comparison.
     pub wall_s: f64,
-    /// Microseconds per step.
+    /// CPU microseconds per step.
     pub us_per_step: f64,
     /// Simulated seconds per CPU second.
     pub realtime_factor: f64,
-    /// Largest distance between a joint's anchor on parent and child over the run, mm
-    /// (zero by construction for multibody joints).
+    /// Largest distance between a joint's two anchors (mm; nonzero only for impulse joints).
     pub max_joint_separation_mm: f64,
     /// Why the run stopped early, if it did.
     pub stopped: Option<String>,
+    /// Share of the step per part (with `profile`): part name and fraction of the profiled time.
+    pub profile: Vec<(String, f64)>,
 }
 
-/// Largest joint-anchor separation (m) in the current state.
+/// CPU time consumed by the calling thread (s), from the kernel's per-thread clock.
+pub fn thread_cpu_seconds() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `clock_gettime` writes one `timespec` through a valid pointer and reads nothing else.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+/// Largest distance between the two anchors of any joint (m): zero for multibody joints, the
+/// constraint drift for impulse joints.
 pub fn joint_separation(model: &Model, state: &SimState) -> f64 {
     model
         .joints
@@ -79,34 +103,72 @@ pub fn joint_separation(model: &Model, state: &SimState) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Runs the benchmark for `duration` s of simulated time.
-pub fn run(model: Arc<Model>, duration: f64) -> BenchReport {
-    let mut sim = Simulation::new(model.clone());
-    let mut pattern = BenchPattern::new(&model, &sim.state().q);
+/// Simulates `duration` s of the [`BenchPattern`] on `model` and times the steps on this thread
+/// (CPU time). With `profile`, a second, profiled run gives each part's share of a step. Joint
+/// separations are measured after the timed run, on a copy, so they do not count.
+pub fn run(model: Arc<Model>, duration: f64, profile: bool) -> BenchReport {
     let steps = (duration / model.time_step).round() as u64;
-    let mut separation: f64 = 0.0;
-    let mut stopped = None;
-    let start = Instant::now();
-    for _ in 0..steps {
-        if let Err(e) = sim.step(&mut pattern) {
-            stopped = Some(e.to_string());
-            break;
+    let start_sim = Simulation::new(model.clone());
+    let pattern = BenchPattern::new(&model, &start_sim.state().q);
+    let stepped = |profiled: bool| {
+        let mut sim = start_sim.clone();
+        let mut pattern = pattern.clone();
+        if profiled {
+            sim.start_profile();
         }
-        separation = separation.max(joint_separation(&model, sim.state()));
-    }
-    let wall = start.elapsed().as_secs_f64();
+        let mut stopped = None;
+        let (wall, cpu) = (Instant::now(), thread_cpu_seconds());
+        for _ in 0..steps {
+            if let Err(e) = sim.step(&mut pattern) {
+                stopped = Some(e.to_string());
+                break;
+            }
+        }
+        let times = (thread_cpu_seconds() - cpu, wall.elapsed().as_secs_f64());
+        (sim, stopped, times)
+    };
+    let (sim, stopped, (cpu, wall)) = stepped(false);
     let done = sim.steps();
+    let mut separation: f64 = 0.0;
+    {
+        let mut sim = start_sim.clone();
+        let mut pattern = pattern.clone();
+        for _ in 0..done {
+            if sim.step(&mut pattern).is_err() {
+                break;
+            }
+            separation = separation.max(joint_separation(&model, sim.state()));
+        }
+    }
+    let shares = if profile {
+        let (sim, _, _) = stepped(true);
+        let seconds = sim.profile().map(|p| p.seconds).unwrap_or_default();
+        let total: f64 = seconds.iter().sum();
+        crate::sim::STEP_PARTS
+            .iter()
+            .zip(seconds)
+            .filter(|(_, s)| *s > 0.0)
+            .map(|(name, s)| (name.to_string(), s / total))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let simulated = done as f64 * model.time_step;
     BenchReport {
         model: model.name.clone(),
         joints: format!("{:?}", model.joint_formulation),
+        dynamics: format!("{:?}", model.dynamics),
+        friction: format!("{:?}", model.friction_integration),
+        dt: model.time_step,
         steps: done,
         simulated_s: simulated,
+        cpu_s: cpu,
         wall_s: wall,
-        us_per_step: wall * 1e6 / done.max(1) as f64,
-        realtime_factor: simulated / wall,
+        us_per_step: cpu * 1e6 / done.max(1) as f64,
+        realtime_factor: simulated / cpu,
         max_joint_separation_mm: separation * 1e3,
         stopped,
+        profile: shares,
     }
 }
 

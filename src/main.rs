@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use sts_opt::controller::{ConstantExcitation, ExcitationTable};
 use sts_opt::evaluate::Evaluator;
-use sts_opt::model::load::load_model;
+use sts_opt::model::load::{MAX_SUBSTEPS, MAX_TIME_STEP, MIN_TIME_STEP, load_model};
 use sts_opt::model::{JointFormulation, Model};
 use sts_opt::optim::run::{
     Outcome, Reporter, create_run_dir, current_mean, default_run_name, drive, initial_checkpoint,
@@ -340,31 +340,42 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Measure simulation speed on one thread: microseconds per step and simulated seconds per
-    /// CPU second, for a fixed excitation pattern over the baseline model.
+    /// Measure simulation speed in CPU time on one thread: microseconds per step and simulated
+    /// seconds per CPU second, for a fixed excitation pattern (every muscle on a slow sine, trunk
+    /// held by PD torques) on the baseline and prosthesis models at their own time step. Writes
+    /// nothing; prints one line per measurement (`--json`: one JSON object).
     Bench {
-        /// Model file.
-        #[arg(long, default_value = "scenarios/models/baseline.ron")]
-        model: PathBuf,
+        /// Model file (repeatable) [default: scenarios/models/baseline.ron and prosthesis.ron].
+        #[arg(long)]
+        model: Vec<PathBuf>,
         /// Simulated time in s.
         #[arg(long, default_value_t = 5.0)]
         duration: f64,
-        /// Joint formulation to measure (overrides the model file).
+        /// Joint formulation to measure (overrides the model file) [possible values: multibody,
+        /// impulse]; impulse joints run rapier's pipeline with explicit contacts.
         #[arg(long, value_parser = ["multibody", "impulse"])]
         joints: Option<String>,
-        /// rapier substeps per step (overrides the model file).
+        /// rapier substeps per step (overrides the model file; rapier's pipeline only).
         #[arg(long)]
         substeps: Option<usize>,
-        /// Also measure scenario evaluations per second on 1 and 2 threads (this scenario).
+        /// Also measure each model on the reference step (rapier's pipeline, explicit contacts,
+        /// bracketed fibres) at this time step in s, and print the speed-up per simulated second.
         #[arg(long)]
-        scenario: Option<PathBuf>,
+        reference: Option<f64>,
+        /// Also time each part of the step and print its share.
+        #[arg(long)]
+        profile: bool,
+        /// Also measure scenario evaluations per second on 1 and 2 threads (repeatable).
+        #[arg(long)]
+        scenario: Vec<PathBuf>,
         /// Evaluations per thread-count measurement.
         #[arg(long, default_value_t = 16)]
         evaluations: usize,
-        /// Also time one CMA-ES generation at this many parameters.
+        /// Also time one CMA-ES generation at this many parameters (λ from the default rule).
         #[arg(long)]
         cma_dim: Option<usize>,
-        /// Print one JSON object (us_per_step, realtime_factor, ...).
+        /// Print one JSON object: `models` (us_per_step, realtime_factor, dt, cpu_s, profile,
+        /// and `reference` and `speedup` with --reference), `evaluations`, `cma`.
         #[arg(long)]
         json: bool,
     },
@@ -894,6 +905,35 @@ fn exit_quietly_on_broken_pipe() {
         }
         default(info);
     }));
+}
+
+/// One `bench` line: the model, its step and its speed, and the profile when there is one.
+fn print_bench(r: &sts_opt::bench::BenchReport) {
+    println!(
+        "{}: {} dynamics, {} contacts, {} joints, dt {:e} s: {} steps ({:.2} s simulated) in {:.3} s of CPU ({:.3} s wall): {:.2} us/step, {:.1}x real time on one thread{}",
+        r.model,
+        r.dynamics,
+        r.friction,
+        r.joints,
+        r.dt,
+        r.steps,
+        r.simulated_s,
+        r.cpu_s,
+        r.wall_s,
+        r.us_per_step,
+        r.realtime_factor,
+        if r.max_joint_separation_mm > 1e-6 {
+            format!("; max joint separation {:.3} mm", r.max_joint_separation_mm)
+        } else {
+            String::new()
+        }
+    );
+    if let Some(s) = &r.stopped {
+        println!("  stopped early: {s}");
+    }
+    for (part, share) in &r.profile {
+        println!("  {:>5.1} %  {part}", share * 100.0);
+    }
 }
 
 fn main() {
@@ -1443,55 +1483,74 @@ fn run(cli: Cli) -> Result<()> {
             duration,
             joints,
             substeps,
+            reference,
+            profile,
             scenario,
             evaluations,
             cma_dim,
             json,
         } => {
-            let mut m = load(&model)?;
-            if let Some(j) = joints {
-                m.joint_formulation = if j == "impulse" {
-                    JointFormulation::Impulse
-                } else {
-                    JointFormulation::Multibody
-                };
-            }
-            if let Some(s) = substeps {
-                if s == 0 {
-                    bail!("--substeps must be at least 1");
-                }
-                m.substeps = s;
-            }
-            let r = sts_opt::bench::run(Arc::new(m), duration);
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
+            let models = if model.is_empty() {
+                vec![
+                    PathBuf::from("scenarios/models/baseline.ron"),
+                    PathBuf::from("scenarios/models/prosthesis.ron"),
+                ]
             } else {
-                println!(
-                    "{}: {} joints, {} steps ({:.2} s simulated) in {:.3} s: {:.1} us/step, {:.1}x real time on one thread; max joint separation {:.3} mm",
-                    r.model,
-                    r.joints,
-                    r.steps,
-                    r.simulated_s,
-                    r.wall_s,
-                    r.us_per_step,
-                    r.realtime_factor,
-                    r.max_joint_separation_mm
-                );
-                if let Some(s) = r.stopped {
-                    println!("stopped early: {s}");
-                }
+                model
+            };
+            if let Some(dt) = reference
+                && !(MIN_TIME_STEP..=MAX_TIME_STEP).contains(&dt)
+            {
+                bail!("--reference {dt} s: expected between {MIN_TIME_STEP} and {MAX_TIME_STEP} s");
             }
-            if let Some(path) = scenario {
-                let s = load_scenario(&path, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut reports = Vec::new();
+            for path in &models {
+                let mut m = load(path)?;
+                if let Some(j) = &joints {
+                    if j == "impulse" {
+                        m.joint_formulation = JointFormulation::Impulse;
+                        m.dynamics = sts_opt::model::Dynamics::Rapier;
+                        m.friction_integration = sts_opt::model::FrictionIntegration::Explicit;
+                    } else {
+                        m.joint_formulation = JointFormulation::Multibody;
+                    }
+                }
+                if let Some(s) = substeps {
+                    if !(1..=MAX_SUBSTEPS).contains(&s) {
+                        bail!("--substeps must be between 1 and {MAX_SUBSTEPS}");
+                    }
+                    m.substeps = s;
+                }
+                let reference_model = reference.map(|dt| {
+                    let mut r = m.clone();
+                    r.time_step = dt;
+                    r.dynamics = sts_opt::model::Dynamics::Rapier;
+                    r.friction_integration = sts_opt::model::FrictionIntegration::Explicit;
+                    r.fibre_solver = sts_opt::model::FibreSolver::Bracketed;
+                    r
+                });
+                let r = sts_opt::bench::run(Arc::new(m), duration, profile);
+                let base =
+                    reference_model.map(|m| sts_opt::bench::run(Arc::new(m), duration, false));
+                if !json {
+                    print_bench(&r);
+                    if let Some(b) = &base {
+                        print_bench(b);
+                        println!(
+                            "  speed-up per simulated second: {:.1}x",
+                            r.realtime_factor / b.realtime_factor
+                        );
+                    }
+                }
+                reports.push((r, base));
+            }
+            let mut evaluation_reports = Vec::new();
+            for path in &scenario {
+                let s = load_scenario(path, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
                 let ev = Evaluator::new(s);
                 let one = sts_opt::bench::evaluations(&ev, 1, evaluations);
                 let two = sts_opt::bench::evaluations(&ev, 2, evaluations);
-                if json {
-                    println!(
-                        "{}",
-                        serde_json::json!({"evaluations_1_thread": one, "evaluations_2_threads": two, "speedup": two.evals_per_s / one.evals_per_s})
-                    );
-                } else {
+                if !json {
                     println!(
                         "{}: {:.2} evaluations/s on 1 thread, {:.2} on 2 threads (speed-up {:.2}); mean simulated time {:.2} s per evaluation",
                         one.scenario,
@@ -1501,17 +1560,33 @@ fn run(cli: Cli) -> Result<()> {
                         one.mean_simulated_s
                     );
                 }
+                evaluation_reports.push(serde_json::json!({"evaluations_1_thread": one, "evaluations_2_threads": two, "speedup": two.evals_per_s / one.evals_per_s}));
             }
-            if let Some(n) = cma_dim {
-                let c = sts_opt::bench::cma_update(n, 50);
-                if json {
-                    println!("{}", serde_json::to_string(&c)?);
-                } else {
-                    println!(
-                        "CMA-ES at n = {}, lambda = {}: {:.2} ms per generation (ask + tell)",
-                        c.dim, c.lambda, c.ms_per_generation
-                    );
-                }
+            let cma = cma_dim.map(|n| sts_opt::bench::cma_update(n, 50));
+            if let Some(c) = &cma
+                && !json
+            {
+                println!(
+                    "CMA-ES at n = {}, lambda = {}: {:.2} ms per generation (ask + tell)",
+                    c.dim, c.lambda, c.ms_per_generation
+                );
+            }
+            if json {
+                let models: Vec<serde_json::Value> = reports
+                    .iter()
+                    .map(|(r, base)| {
+                        let mut v = serde_json::to_value(r).expect("serialisable");
+                        if let Some(b) = base {
+                            v["reference"] = serde_json::to_value(b).expect("serialisable");
+                            v["speedup"] = serde_json::json!(r.realtime_factor / b.realtime_factor);
+                        }
+                        v
+                    })
+                    .collect();
+                println!(
+                    "{}",
+                    serde_json::json!({"models": models, "evaluations": evaluation_reports, "cma": cma})
+                );
             }
         }
     }

@@ -135,11 +135,40 @@ fn simulate_with_an_excitation_table() {
 
 #[test]
 fn bench_json_reports_speed() {
-    let out = sts_opt(&["bench", "--duration", "0.2", "--json"]);
+    let out = sts_opt(&[
+        "bench",
+        "--duration",
+        "0.2",
+        "--reference",
+        "0.00025",
+        "--profile",
+        "--json",
+    ]);
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert!(v["us_per_step"].as_f64().unwrap() > 0.0);
-    assert!(v["realtime_factor"].as_f64().unwrap() > 0.0);
+    let models = v["models"].as_array().unwrap();
+    assert_eq!(models.len(), 2, "the baseline and prosthesis models");
+    for m in models {
+        assert_eq!(m["dt"].as_f64(), Some(0.001), "{m}");
+        assert_eq!(m["dynamics"], "Crba", "{m}");
+        assert!(m["us_per_step"].as_f64().unwrap() > 0.0);
+        assert!(m["realtime_factor"].as_f64().unwrap() > 0.0);
+        assert_eq!(m["reference"]["dt"].as_f64(), Some(0.00025), "{m}");
+        assert_eq!(m["reference"]["dynamics"], "Rapier", "{m}");
+        assert!(m["speedup"].as_f64().unwrap() > 0.0);
+        let shares: f64 = m["profile"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p[1].as_f64().unwrap())
+            .sum();
+        assert!(
+            (shares - 1.0).abs() < 1e-9,
+            "profile shares sum to 1: {shares}"
+        );
+    }
+    let bad = sts_opt(&["bench", "--duration", "0.2", "--reference", "0.01"]);
+    assert!(!bad.status.success());
 }
 
 #[test]

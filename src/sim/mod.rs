@@ -161,7 +161,50 @@ pub struct Simulation {
     friction_reversals: u64,
     /// Our own dynamics (`integration.dynamics: Crba`); `None` steps rapier's pipeline.
     crba: Option<Box<CrbaStep>>,
+    /// Time per part of the step, when profiling.
+    profile: Option<Box<StepProfile>>,
     steps: u64,
+}
+
+/// The parts of a step that [`StepProfile`] times, in step order.
+pub const STEP_PARTS: [&str; 10] = [
+    "controller",
+    "muscles",
+    "contact detection",
+    "joint torques",
+    "mass matrix (CRBA + LTDL)",
+    "bias forces and free velocity (RNEA + solve)",
+    "implicit contact solve",
+    "kinematics (rapier forward kinematics, motion subspaces)",
+    "rapier pipeline step",
+    "state read-out",
+];
+
+/// Accumulated wall time (s) per part of the step ([`STEP_PARTS`]), for `sts-opt bench
+/// --profile`: one clock reading per part, so it costs a little time of its own.
+#[derive(Debug, Clone, Default)]
+pub struct StepProfile {
+    /// Seconds per part, in [`STEP_PARTS`] order.
+    pub seconds: [f64; STEP_PARTS.len()],
+    last: Option<std::time::Instant>,
+}
+
+impl StepProfile {
+    /// Charges the time since the last mark to part `part`.
+    fn mark(&mut self, part: usize) {
+        let now = std::time::Instant::now();
+        if let Some(last) = self.last {
+            self.seconds[part] += (now - last).as_secs_f64();
+        }
+        self.last = Some(now);
+    }
+}
+
+/// Charges the time since the last mark to `part` when profiling.
+fn mark(profile: &mut Option<Box<StepProfile>>, part: usize) {
+    if let Some(p) = profile {
+        p.mark(part);
+    }
 }
 
 /// The state and buffers of our own step ([`dynamics`], [`implicit_contact`]).
@@ -255,6 +298,7 @@ impl Clone for Simulation {
             previous_friction: self.previous_friction.clone(),
             friction_reversals: self.friction_reversals,
             crba: self.crba.clone(),
+            profile: self.profile.clone(),
             steps: self.steps,
         }
     }
@@ -315,6 +359,7 @@ impl Simulation {
             previous_friction: vec![Vector3::zeros(); pair_index(model.contacts.len(), 0, 0)],
             friction_reversals: 0,
             crba: None,
+            profile: None,
             world,
             pipeline: PhysicsPipeline::new(),
             model,
@@ -362,6 +407,16 @@ impl Simulation {
         model.passive_joints[p] = joint;
         let qdot = self.state.qdot[model.passive_joints[p].dof];
         self.world.update_passive(&self.model, p, qdot);
+    }
+
+    /// Starts timing the parts of every step from now on (see [`Self::profile`]).
+    pub fn start_profile(&mut self) {
+        self.profile = Some(Box::default());
+    }
+
+    /// Time per part of the steps since [`Self::start_profile`].
+    pub fn profile(&self) -> Option<&StepProfile> {
+        self.profile.as_deref()
     }
 
     /// The rapier skeleton (read-only): for checks of our dynamics against rapier's and for tools.
@@ -599,6 +654,9 @@ impl Simulation {
     /// Advances the simulation by one time step.
     pub fn step(&mut self, controller: &mut dyn Controller) -> Result<(), SimError> {
         let dt = self.model.time_step;
+        if let Some(p) = self.profile.as_deref_mut() {
+            p.last = Some(std::time::Instant::now());
+        }
         controller.control(&self.state, &mut self.excitations, &mut self.torques);
         match self.crba.as_deref_mut() {
             Some(crba) => crba.body_forces.fill((Vector3::zeros(), Vector3::zeros())),
@@ -609,12 +667,17 @@ impl Simulation {
                 }
             }
         }
+        mark(&mut self.profile, 0);
         self.apply_muscles(dt);
+        mark(&mut self.profile, 1);
         self.compute_contacts(true);
+        mark(&mut self.profile, 2);
         self.apply_joint_torques();
+        mark(&mut self.profile, 3);
         if self.crba.is_some() {
             self.step_crba(dt);
             self.report_implicit_contacts();
+            mark(&mut self.profile, 6);
         } else {
             let w = &mut self.world;
             self.pipeline.step(
@@ -632,6 +695,7 @@ impl Simulation {
                 &(),
                 &(),
             );
+            mark(&mut self.profile, 8);
         }
         self.steps += 1;
         self.state.time = self.steps as f64 * dt;
@@ -641,7 +705,9 @@ impl Simulation {
             });
         }
         self.read_state();
-        self.check_finite()
+        let finite = self.check_finite();
+        mark(&mut self.profile, 9);
+        finite
     }
 
     /// Our own dynamics for `integration.dynamics: Crba`, when the model's world is a multibody.
@@ -727,6 +793,7 @@ impl Simulation {
             }
         }
         crba.tree.factorise_mass_matrix(&crba.extra_diagonal);
+        mark(&mut self.profile, 4);
         crba.tree
             .bias_forces(&gravity, &crba.wrenches, &mut crba.bias);
         for (f, b) in crba.force.iter_mut().zip(&crba.bias) {
@@ -736,6 +803,7 @@ impl Simulation {
         for (v, a) in crba.velocity.iter_mut().zip(&crba.force) {
             *v += dt * a;
         }
+        mark(&mut self.profile, 5);
         if let Some(solver) = crba.contact.as_mut() {
             solver.solve(
                 &crba.tree,
@@ -744,6 +812,7 @@ impl Simulation {
                 &mut crba.velocity,
             );
         }
+        mark(&mut self.profile, 6);
         multibody
             .generalized_velocity_mut()
             .copy_from_slice(&crba.velocity);
@@ -753,6 +822,7 @@ impl Simulation {
         multibody.apply_displacements(&crba.displacement);
         multibody.forward_kinematics(&world.bodies, false);
         crba.tree.update_kinematics(multibody, &crba.velocity);
+        mark(&mut self.profile, 7);
     }
 
     fn check_finite(&self) -> Result<(), SimError> {
