@@ -347,3 +347,40 @@ fn the_committed_prosthesis_rise_at_half_a_millisecond_follows_a_fine_explicit_s
         &model,
     );
 }
+
+/// A simulation driven far past anything physical (every muscle a million times stronger,
+/// fully excited) on the fast step stops with a reason, and an evaluation of it ends early with a
+/// finite score and a logged reason: no panic.
+#[test]
+fn a_diverging_fast_step_ends_with_a_reason_not_a_panic() {
+    let mut m = (*model("scenarios/models/baseline.ron")).clone();
+    for muscle in m.muscles.iter_mut() {
+        muscle.max_isometric_force *= 1e6;
+    }
+    let m = Arc::new(m);
+    let mut sim = Simulation::new(m.clone());
+    let mut controller = sts_opt::controller::ConstantExcitation::uniform(&m, 1.0);
+    let mut stopped = None;
+    for _ in 0..5000 {
+        if let Err(e) = sim.step(&mut controller) {
+            stopped = Some(e);
+            break;
+        }
+    }
+    let e = stopped.expect("the simulation diverges");
+    eprintln!("stopped: {e}");
+    assert!(e.to_string().contains("non-finite"), "{e}");
+
+    let mut s = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
+    s.model = m;
+    let x = s.params.means();
+    let score = Evaluator::new(s.clone()).evaluate(&x);
+    eprintln!("score {} ({:?})", score.total, score.reason);
+    assert!(score.total.is_finite());
+    assert!(
+        score.simulated_time < 0.1,
+        "ended early: {}",
+        score.simulated_time
+    );
+    assert!(score.reason.is_some());
+}
