@@ -1,7 +1,7 @@
 //! sts-opt: predictive simulation of rising from a chair with a 3D musculoskeletal model, and
 //! optimisation of passive prosthetic knee and ankle settings.
 //!
-//! Data flows one way: model files → [`model`] → [`sim`] (rapier physics with [`muscle`] and
+//! Data flows one way: model files → [`model`] → [`sim`] (the skeleton on rapier's multibody, our dynamics, with [`muscle`] and
 //! [`contact`]) driven by a [`controller`]; [`output`] records and writes what the simulation
 //! produced; [`inspect`] and [`bench`](mod@bench) are read-only views for the command line.
 

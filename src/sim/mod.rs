@@ -1,9 +1,12 @@
 //! The physical simulation: rapier multibody skeleton, Hill muscles along their paths,
 //! Hunt–Crossley contacts, ligament limits, trunk actuators and passive prosthetic joints.
 //!
-//! One [`Simulation::step`] reads the state, asks a [`Controller`] for excitations and torques,
-//! advances muscles, applies every force, and steps rapier. All buffers are allocated when the
-//! simulation is built; the step allocates nothing.
+//! One [`Simulation::step`] asks a [`Controller`] for excitations and torques, advances muscles,
+//! gathers every force, and advances the skeleton: by our own dynamics on rapier's multibody
+//! ([`dynamics`], [`implicit_contact`]; `integration.dynamics: Crba`) or by rapier's pipeline
+//! (`Rapier`, the reference). With our dynamics all buffers are allocated when the simulation is
+//! built and the step allocates nothing (`tests/allocation.rs`); rapier's pipeline allocates
+//! inside rapier.
 
 pub mod coords;
 pub mod dynamics;
@@ -646,7 +649,7 @@ impl Simulation {
     /// How many times, over all steps so far, a contact's friction force (above
     /// [`REVERSAL_FORCE_THRESHOLD`]) pointed against its direction of the step before. A few are
     /// physical (a foot that stops sliding); one per step and contact is the period-two chatter of
-    /// an explicit friction force too stiff for the time step (README, "Time step").
+    /// an explicit friction force too stiff for the time step (README, "Time step and speed").
     pub fn friction_reversals(&self) -> u64 {
         self.friction_reversals
     }
