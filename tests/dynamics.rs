@@ -14,7 +14,7 @@ use sts_opt::output::Table;
 use sts_opt::params::ParFile;
 use sts_opt::scenario::load_scenario;
 use sts_opt::sim::Simulation;
-use sts_opt::sim::dynamics::{TreeDynamics, body_wrench};
+use sts_opt::sim::dynamics::{TreeDynamics, body_wrench, implicit_joint_terms};
 use sts_opt::sim::world::{World, to_glam, to_na};
 
 /// The model with rapier's dynamics at its own time step (to reach the states compared).
@@ -68,22 +68,7 @@ fn rapier_step(world: &World, m: &Model, dt: f64) -> (Vec<f64>, Vec<f64>) {
         rb.add_force(to_glam(f), false);
         rb.add_torque(to_glam(t), false);
     }
-    let mut pipeline = PhysicsPipeline::new();
-    pipeline.step(
-        w.gravity,
-        &w.params,
-        &mut w.islands,
-        &mut w.broad_phase,
-        &mut w.narrow_phase,
-        &mut w.bodies,
-        &mut w.colliders,
-        &mut w.impulse_joints,
-        &mut w.multibody_joints,
-        &mut w.soft_bodies,
-        &mut w.ccd,
-        &(),
-        &(),
-    );
+    w.step_pipeline(&mut PhysicsPipeline::new());
     let mb = w.multibody();
     let lu = mb.inv_augmented_mass();
     let mut h = lu.l() * lu.u();
@@ -115,21 +100,7 @@ fn own_step(world: &World, m: &Model, dt: f64) -> (Vec<f64>, Vec<f64>) {
         wrenches[link] = body_wrench(&tree.link_com(link), f, t);
     }
     let (mut extra, mut force) = (vec![0.0; n], vec![0.0; n]);
-    for link in mb.links() {
-        let joint = link.joint();
-        let locked = joint.data.locked_axes.bits();
-        let mut k = link.assembly_id();
-        for axis in 0..6 {
-            if (locked >> axis) & 1 == 0 {
-                let (stiffness, rest) = joint.spring(axis);
-                extra[k] = dt * mb.damping()[k] + dt * dt * stiffness;
-                force[k] = -mb.damping()[k] * v[k]
-                    - stiffness * (joint.coords()[axis] - rest)
-                    - dt * stiffness * v[k];
-                k += 1;
-            }
-        }
-    }
+    implicit_joint_terms(mb, dt, &v, &mut extra, &mut force);
     let matrix = tree.mass_matrix(&extra);
     let mut bias = vec![0.0; n];
     tree.bias_forces(&to_na(world.gravity), &wrenches, &mut bias);

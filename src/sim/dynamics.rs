@@ -83,6 +83,36 @@ pub fn body_wrench(c: &Vector3<f64>, f: &Vector3<f64>, t: &Vector3<f64>) -> Vect
     spatial(c.cross(f) + t, *f)
 }
 
+/// The multibody's implicit joint terms at time step `dt` (s) and generalised velocity `velocity`
+/// (rapier's order): `extra_diagonal` gets dt·D + dt²·K (+ armature) for M̃, and `force` the
+/// generalised force −D·v − K·(q − q₀) − dt·K·v of the joint dampings and springs (rapier's
+/// implicit-spring convention: backward Euler at q⁺ = q + dt·v⁺).
+pub fn implicit_joint_terms(
+    multibody: &Multibody,
+    dt: f64,
+    velocity: &[f64],
+    extra_diagonal: &mut [f64],
+    force: &mut [f64],
+) {
+    let damping = multibody.damping();
+    let armature = multibody.armature();
+    for link in multibody.links() {
+        let joint = link.joint();
+        let locked = joint.data.locked_axes.bits();
+        let mut k = link.assembly_id();
+        for (axis, &coordinate) in joint.coords().iter().enumerate() {
+            if (locked >> axis) & 1 != 0 {
+                continue;
+            }
+            let (stiffness, rest) = joint.spring(axis);
+            let v = velocity[k];
+            extra_diagonal[k] = dt * damping[k] + dt * dt * stiffness + armature[k];
+            force[k] = -damping[k] * v - stiffness * (coordinate - rest) - dt * stiffness * v;
+            k += 1;
+        }
+    }
+}
+
 /// The multibody as a kinematic tree with the buffers of one step's dynamics.
 #[derive(Debug, Clone)]
 pub struct TreeDynamics {

@@ -682,22 +682,7 @@ impl Simulation {
             self.report_implicit_contacts();
             mark(&mut self.profile, 6);
         } else {
-            let w = &mut self.world;
-            self.pipeline.step(
-                w.gravity,
-                &w.params,
-                &mut w.islands,
-                &mut w.broad_phase,
-                &mut w.narrow_phase,
-                &mut w.bodies,
-                &mut w.colliders,
-                &mut w.impulse_joints,
-                &mut w.multibody_joints,
-                &mut w.soft_bodies,
-                &mut w.ccd,
-                &(),
-                &(),
-            );
+            self.world.step_pipeline(&mut self.pipeline);
             mark(&mut self.profile, 8);
         }
         self.steps += 1;
@@ -776,25 +761,13 @@ impl Simulation {
             .multibody_joints
             .get_multibody_mut(root)
             .expect("multibody");
-        let damping = multibody.damping();
-        let armature = multibody.armature();
-        for link in multibody.links() {
-            let joint = link.joint();
-            let locked = joint.data.locked_axes.bits();
-            let coords = joint.coords();
-            let mut k = link.assembly_id();
-            for (axis, &coordinate) in coords.iter().enumerate() {
-                if (locked >> axis) & 1 != 0 {
-                    continue;
-                }
-                let (stiffness, rest) = joint.spring(axis);
-                let v = crba.velocity[k];
-                crba.extra_diagonal[k] = dt * damping[k] + dt * dt * stiffness + armature[k];
-                crba.force[k] =
-                    -damping[k] * v - stiffness * (coordinate - rest) - dt * stiffness * v;
-                k += 1;
-            }
-        }
+        dynamics::implicit_joint_terms(
+            multibody,
+            dt,
+            &crba.velocity,
+            &mut crba.extra_diagonal,
+            &mut crba.force,
+        );
         crba.tree.factorise_mass_matrix(&crba.extra_diagonal);
         mark(&mut self.profile, 4);
         crba.tree

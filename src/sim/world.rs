@@ -258,6 +258,26 @@ impl World {
         mb.damping_mut()[asm] = model.dofs[dof].damping + passive;
     }
 
+    /// Advances the whole world one step with rapier's own `PhysicsPipeline` (the reference
+    /// dynamics), with the forces and torques added to its bodies.
+    pub fn step_pipeline(&mut self, pipeline: &mut PhysicsPipeline) {
+        pipeline.step(
+            self.gravity,
+            &self.params,
+            &mut self.islands,
+            &mut self.broad_phase,
+            &mut self.narrow_phase,
+            &mut self.bodies,
+            &mut self.colliders,
+            &mut self.impulse_joints,
+            &mut self.multibody_joints,
+            &mut self.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &(),
+        );
+    }
+
     /// The skeleton's multibody (multibody formulation).
     pub fn multibody(&self) -> &Multibody {
         let link = self
