@@ -1,7 +1,8 @@
 //! Cross-checks run by OpenSim itself (PyPI `opensim` 4.6, installed by .ci/run): the exported
 //! model loads without warnings, has our total mass, and gives our muscle–tendon lengths and
 //! moment arms within 1e-6 m at seated, mid-rise, standing and random poses; our `.sto` reads
-//! back through OpenSim's TimeSeriesTable. Without the package these tests fail and say why.
+//! back through OpenSim's TimeSeriesTable. Without the package these tests print why and pass
+//! without checking, unless `STS_OPT_REQUIRE_PEERS` is set (as `.ci/run` does): then they fail.
 
 mod common;
 
@@ -20,9 +21,10 @@ const ID_TOLERANCE_NM: f64 = 2.0;
 /// residual forces must vanish as the pelvis has no actuator.
 const ID_TOLERANCE_N: f64 = 5.0;
 
-/// Runs `tests/opensim/<script>` with `args`; fails loudly when OpenSim is missing (exit 2) or
-/// disagrees (any other failure). Returns stdout and stderr.
-fn run_opensim_script(script: &str, args: &[&std::path::Path]) -> (String, String) {
+/// Runs `tests/opensim/<script>` with `args` and returns its stdout and stderr; fails when OpenSim
+/// disagrees. Where OpenSim is missing (exit 2) it prints why and returns `None`, or fails when
+/// `STS_OPT_REQUIRE_PEERS` is set.
+fn run_opensim_script(script: &str, args: &[&std::path::Path]) -> Option<(String, String)> {
     let out = Command::new("python3")
         .arg(common::path(&format!("tests/opensim/{script}")))
         .args(args)
@@ -30,16 +32,19 @@ fn run_opensim_script(script: &str, args: &[&std::path::Path]) -> (String, Strin
         .expect("python3 runs");
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_ne!(
-        out.status.code(),
-        Some(2),
-        "OpenSim is not installed: {stderr}"
-    );
+    if out.status.code() == Some(2) {
+        assert!(
+            std::env::var_os("STS_OPT_REQUIRE_PEERS").is_none(),
+            "OpenSim is not installed: {stderr}"
+        );
+        eprintln!("skipped: the OpenSim cross-check {script} needs OpenSim: {stderr}");
+        return None;
+    }
     assert!(
         out.status.success(),
         "OpenSim ({script}) disagrees with sts-opt:\n{stdout}\n{stderr}"
     );
-    (stdout, stderr)
+    Some((stdout, stderr))
 }
 
 fn poses(m: &Model) -> Vec<Vec<f64>> {
@@ -96,7 +101,7 @@ fn poses(m: &Model) -> Vec<Vec<f64>> {
     out
 }
 
-fn crosscheck(model_file: &str) -> String {
+fn crosscheck(model_file: &str) -> Option<String> {
     let m = common::model(model_file);
     let dir = common::Scratch::new(&format!("osim-{}", m.name));
     let osim = dir.join("model.osim");
@@ -125,26 +130,28 @@ fn crosscheck(model_file: &str) -> String {
     });
     let exp = dir.join("expected.json");
     std::fs::write(&exp, serde_json::to_string(&expected).unwrap()).unwrap();
-    let (stdout, stderr) = run_opensim_script("crosscheck.py", &[&osim, &exp]);
+    let (stdout, stderr) = run_opensim_script("crosscheck.py", &[&osim, &exp])?;
     for line in stdout.lines().chain(stderr.lines()) {
         assert!(
             !line.contains("[warning]") && !line.contains("[error]"),
             "OpenSim complained: {line}"
         );
     }
-    stdout
+    Some(stdout)
 }
 
 #[test]
 fn opensim_agrees_on_mass_lengths_and_moment_arms_of_the_baseline() {
-    let report = crosscheck("scenarios/models/baseline.ron");
-    eprintln!("baseline: {report}");
+    if let Some(report) = crosscheck("scenarios/models/baseline.ron") {
+        eprintln!("baseline: {report}");
+    }
 }
 
 #[test]
 fn opensim_agrees_on_mass_lengths_and_moment_arms_of_the_prosthesis_model() {
-    let report = crosscheck("scenarios/models/prosthesis.ron");
-    eprintln!("prosthesis: {report}");
+    if let Some(report) = crosscheck("scenarios/models/prosthesis.ron") {
+        eprintln!("prosthesis: {report}");
+    }
 }
 
 /// The exported prosthetic spring–dampers give OpenSim our torque, for a hydraulic knee (flexion
@@ -179,8 +186,9 @@ fn opensim_gives_our_torque_for_a_hydraulic_prosthetic_knee() {
     }
     let exp = dir.join("expected.json");
     std::fs::write(&exp, serde_json::to_string(&cases).unwrap()).unwrap();
-    let (stdout, _) = run_opensim_script("passive_torque.py", &[&osim, &exp]);
-    eprintln!("{stdout}");
+    if let Some((stdout, _)) = run_opensim_script("passive_torque.py", &[&osim, &exp]) {
+        eprintln!("{stdout}");
+    }
 }
 
 /// OpenSim's inverse dynamics on our simulated rise (the committed baseline, 0–2 s), with our
@@ -278,6 +286,7 @@ fn opensim_inverse_dynamics_agrees_with_our_net_joint_moments() {
     });
     let exp = dir.join("frames.json");
     std::fs::write(&exp, serde_json::to_string(&expected).unwrap()).unwrap();
-    let (stdout, _) = run_opensim_script("inverse_dynamics.py", &[&osim, &xml, &exp]);
-    eprintln!("inverse dynamics: {stdout}");
+    if let Some((stdout, _)) = run_opensim_script("inverse_dynamics.py", &[&osim, &xml, &exp]) {
+        eprintln!("inverse dynamics: {stdout}");
+    }
 }
