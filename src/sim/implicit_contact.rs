@@ -285,34 +285,7 @@ impl ImplicitContact {
             }
             rhs[6 * r..6 * r + 6].copy_from_slice(right.as_slice());
         }
-        for col in 0..size {
-            let pivot = (col..size)
-                .max_by(|&x, &y| a[x * size + col].abs().total_cmp(&a[y * size + col].abs()))
-                .unwrap_or(col);
-            if pivot != col {
-                for c in 0..size {
-                    a.swap(col * size + c, pivot * size + c);
-                }
-                rhs.swap(col, pivot);
-            }
-            let diagonal = a[col * size + col];
-            for row in col + 1..size {
-                let factor = a[row * size + col] / diagonal;
-                if factor != 0.0 {
-                    for c in col..size {
-                        a[row * size + c] -= factor * a[col * size + c];
-                    }
-                    rhs[row] -= factor * rhs[col];
-                }
-            }
-        }
-        for row in (0..size).rev() {
-            let mut sum = rhs[row];
-            for c in row + 1..size {
-                sum -= a[row * size + c] * rhs[c];
-            }
-            rhs[row] = sum / a[row * size + row];
-        }
+        gaussian_elimination(a, rhs, size);
         self.body_velocity.clear();
         for b in 0..nb {
             self.body_velocity
@@ -324,5 +297,44 @@ impl ImplicitContact {
             self.forces
                 .push(self.linear_force[i] + self.slope[i] * (u - self.free_velocity[i]));
         }
+    }
+}
+
+/// Solves a·x = rhs in place (`a` row-major `size` × `size`; x into `rhs`) by Gaussian elimination
+/// with partial pivoting.
+fn gaussian_elimination(a: &mut [f64], rhs: &mut [f64], size: usize) {
+    for col in 0..size {
+        let pivot = (col..size)
+            .max_by(|&x, &y| a[x * size + col].abs().total_cmp(&a[y * size + col].abs()))
+            .unwrap_or(col);
+        if pivot != col {
+            let (upper, lower) = a.split_at_mut(pivot * size);
+            upper[col * size..(col + 1) * size].swap_with_slice(&mut lower[..size]);
+            rhs.swap(col, pivot);
+        }
+        let (upper, lower) = a.split_at_mut((col + 1) * size);
+        let pivot_row = &upper[col * size + col..(col + 1) * size];
+        let diagonal = pivot_row[0];
+        let (rhs_upper, rhs_lower) = rhs.split_at_mut(col + 1);
+        let pivot_rhs = rhs_upper[col];
+        for (row, r) in lower.chunks_exact_mut(size).zip(rhs_lower.iter_mut()) {
+            let row = &mut row[col..];
+            let factor = row[0] / diagonal;
+            if factor != 0.0 {
+                for (x, p) in row.iter_mut().zip(pivot_row) {
+                    *x -= factor * p;
+                }
+                *r -= factor * pivot_rhs;
+            }
+        }
+    }
+    for row in (0..size).rev() {
+        let coefficients = &a[row * size..(row + 1) * size];
+        let tail: f64 = coefficients[row + 1..]
+            .iter()
+            .zip(&rhs[row + 1..])
+            .map(|(c, x)| c * x)
+            .sum();
+        rhs[row] = (rhs[row] - tail) / coefficients[row];
     }
 }
