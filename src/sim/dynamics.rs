@@ -143,6 +143,8 @@ pub struct TreeDynamics {
     factor: Vec<f64>,
     /// The DoFs on each link's path to the root, deepest first.
     link_path: Vec<Vec<usize>>,
+    /// 1/D of the factor.
+    inverse_diagonal: Vec<f64>,
 }
 
 impl TreeDynamics {
@@ -217,6 +219,7 @@ impl TreeDynamics {
             acceleration: vec![Vector6::zeros(); n_links],
             force: vec![Vector6::zeros(); n_links],
             factor: vec![0.0; ndofs * ndofs],
+            inverse_diagonal: vec![0.0; ndofs],
         }
     }
 
@@ -337,9 +340,11 @@ impl TreeDynamics {
         }
         // Featherstone's LTDL (RBDA 6.5): H = Lᵀ·D·L, L unit lower triangular, tree sparse.
         for k in (0..n).rev() {
+            let inverse = 1.0 / h[k * n + k];
+            self.inverse_diagonal[k] = inverse;
             let mut i = self.dof_parent[k];
             while i != NONE {
-                let a = h[k * n + i] / h[k * n + k];
+                let a = h[k * n + i] * inverse;
                 let mut j = i;
                 while j != NONE {
                     h[i * n + j] -= a * h[k * n + j];
@@ -388,7 +393,7 @@ impl TreeDynamics {
             }
         }
         for (i, xi) in x.iter_mut().enumerate() {
-            *xi /= h[i * n + i];
+            *xi *= self.inverse_diagonal[i];
         }
         for i in 0..n {
             let mut j = self.dof_parent[i];
@@ -429,7 +434,6 @@ impl TreeDynamics {
         b: usize,
         yb: &[Vector6<f64>],
     ) -> Matrix6<f64> {
-        let n = self.ndofs;
         // Paths run deepest first, so the common ancestors are a common tail.
         let (pa, pb) = (&self.link_path[a], &self.link_path[b]);
         let (mut i, mut j) = (pa.len(), pb.len());
@@ -439,7 +443,7 @@ impl TreeDynamics {
         }
         let mut block = Matrix6::zeros();
         for &k in &pa[i..] {
-            block += ya[k] * (yb[k] / self.factor[k * n + k]).transpose();
+            block += ya[k] * (yb[k] * self.inverse_diagonal[k]).transpose();
         }
         block
     }
