@@ -7,7 +7,6 @@ use common::model;
 use rapier3d_f64::na::{Vector3, Vector6};
 use rapier3d_f64::prelude::PhysicsPipeline;
 use std::sync::Arc;
-use sts_opt::bench::BenchPattern;
 use sts_opt::evaluate::Evaluator;
 use sts_opt::model::{DofKind, Dynamics, FibreSolver, FrictionIntegration, Model};
 use sts_opt::output::Table;
@@ -17,22 +16,35 @@ use sts_opt::sim::Simulation;
 use sts_opt::sim::dynamics::{TreeDynamics, body_wrench, implicit_joint_terms};
 use sts_opt::sim::world::{World, to_glam, to_na};
 
-/// The model with rapier's dynamics at its own time step (to reach the states compared).
-fn reference(path: &str) -> Arc<Model> {
+/// The seated start of `path`'s model on rapier's pipeline (the reference), and its world.
+fn seated(path: &str) -> (Arc<Model>, World) {
     let mut m = (*model(path)).clone();
     m.dynamics = Dynamics::Rapier;
     m.friction_integration = FrictionIntegration::Explicit;
-    Arc::new(m)
+    let m = Arc::new(m);
+    let sim = Simulation::new(m.clone());
+    (m, sim.world().clone())
 }
 
-/// The world `duration` s into the bench pattern from the seated start.
-fn world_after(m: &Arc<Model>, duration: f64) -> World {
-    let mut sim = Simulation::new(m.clone());
-    let mut pattern = BenchPattern::new(m, &sim.state().q);
-    while sim.state().time < duration {
-        sim.step(&mut pattern).unwrap();
+/// The committed result `results/<name>` `time` s into its rise (on the integration it was found
+/// with), and its world: a moving state with the feet and the seat loaded.
+fn mid_rise(name: &str, time: f64) -> (Arc<Model>, World) {
+    let s = load_scenario(&common::path(&format!("results/{name}/scenario.ron")), &[]).unwrap();
+    let par = format!("results/{name}/best.par");
+    let text = std::fs::read_to_string(common::path(&par)).unwrap();
+    let (x, missing) = s.params.values_from(&ParFile::parse(&text, &par).unwrap());
+    assert!(missing.is_empty(), "{missing:?}");
+    let mut sim = Simulation::new(s.model.clone());
+    for b in &s.prosthesis {
+        let joint = sts_opt::evaluate::prosthesis_joint(b, sim.model(), &x);
+        sim.set_passive_joint(b.passive_joint, joint);
     }
-    sim.world().clone()
+    let m = Arc::new(sim.model().clone());
+    let mut controller = s.layout.bind(&m, &x);
+    while sim.state().time < time {
+        sim.step(&mut controller).unwrap();
+    }
+    (m, sim.world().clone())
 }
 
 /// A fixed set of forces and torques (N, Nm, world) per model body.
@@ -125,9 +137,7 @@ fn extrapolated(f: impl Fn(f64) -> Vec<f64>, h: f64) -> Vec<f64> {
     fine.iter().zip(&coarse).map(|(a, b)| 2.0 * a - b).collect()
 }
 
-fn compare(path: &str, time: f64) {
-    let m = reference(path);
-    let world = world_after(&m, time);
+fn compare(what: &str, (m, world): (Arc<Model>, World)) {
     let dt = m.time_step;
     let (_, rapier_mass) = rapier_step(&world, &m, dt);
     let (_, own_mass) = own_step(&world, &m, dt);
@@ -140,7 +150,7 @@ fn compare(path: &str, time: f64) {
     let acc_error = relative_difference(&own_acc, &rapier_acc);
     let (same_dt_rapier, same_dt_own) = (rapier_step(&world, &m, dt).0, own_step(&world, &m, dt).0);
     eprintln!(
-        "{path} at {time} s: mass matrix {mass_error:.2e}, accelerations {acc_error:.2e} \
+        "{what}: mass matrix {mass_error:.2e}, accelerations {acc_error:.2e} \
          (dt -> 0), {:.2e} at dt {dt} s",
         relative_difference(&same_dt_own, &same_dt_rapier)
     );
@@ -150,13 +160,19 @@ fn compare(path: &str, time: f64) {
 
 #[test]
 fn mass_matrix_and_accelerations_equal_rapiers() {
-    for path in [
-        "scenarios/models/baseline.ron",
-        "scenarios/models/prosthesis.ron",
-    ] {
-        compare(path, 0.0);
-        compare(path, 0.6);
-    }
+    compare("baseline seated", seated("scenarios/models/baseline.ron"));
+    compare(
+        "prosthesis seated",
+        seated("scenarios/models/prosthesis.ron"),
+    );
+    compare(
+        "committed baseline rise at 1.0 s",
+        mid_rise("baseline", 1.0),
+    );
+    compare(
+        "committed prosthesis rise at 1.3 s",
+        mid_rise("prosthesis", 1.3),
+    );
 }
 
 /// An integration setting to simulate with.
