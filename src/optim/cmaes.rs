@@ -171,6 +171,10 @@ pub struct CmaEs {
     pub rng: Xoshiro256PlusPlus,
     /// Unreflected steps y = (x − m)/σ of the last `ask`, awaiting `tell`.
     pending: Vec<DVector<f64>>,
+    /// The standard-normal draws z of those steps (y = B·(D∘z)), so that C^{-1/2}·y = B·z and
+    /// ‖C^{-1/2}·y‖ = ‖z‖ cost no solve; empty in a state saved by an older version.
+    #[serde(default)]
+    pending_z: Vec<DVector<f64>>,
 }
 
 /// Why a [`CmaEs::tell`] was refused.
@@ -254,6 +258,7 @@ impl CmaEs {
             eigen_evaluations: 0,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
             pending: Vec::new(),
+            pending_z: Vec::new(),
         }
     }
 
@@ -274,14 +279,15 @@ impl CmaEs {
     pub fn ask(&mut self) -> Vec<Vec<f64>> {
         let n = self.dim();
         self.pending.clear();
+        self.pending_z.clear();
         let mut out = Vec::with_capacity(self.strategy.lambda);
         for _ in 0..self.strategy.lambda {
-            let mut z = DVector::from_iterator(
+            let z = DVector::from_iterator(
                 n,
                 (0..n).map(|_| self.rng.sample::<f64, _>(StandardNormal)),
             );
-            z.component_mul_assign(&self.d);
-            let y = &self.b * z;
+            let y = &self.b * z.component_mul(&self.d);
+            self.pending_z.push(z);
             let mut x: Vec<f64> = self.mean.iter().copied().collect();
             for (k, &i) in self.free.iter().enumerate() {
                 x[i] = reflect(
@@ -313,14 +319,25 @@ impl CmaEs {
         let nf = n as f64;
         let mut order: Vec<usize> = (0..scores.len()).collect();
         order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
+        // B and D are those of the `ask` (the eigendecomposition waits for the end of `tell`), so
+        // C^{-1/2}·y = B·z for each step.
+        let have_z = self.pending_z.len() == self.pending.len();
         let mut y_w = DVector::zeros(n);
+        let mut z_w = DVector::zeros(n);
         for (k, &i) in order.iter().take(s.mu).enumerate() {
             y_w.axpy(s.weights[k], &self.pending[i], 1.0);
+            if have_z {
+                z_w.axpy(s.weights[k], &self.pending_z[i], 1.0);
+            }
         }
         for (k, &i) in self.free.iter().enumerate() {
             self.mean[i] += self.sigma * y_w[k];
         }
-        let whitened = whiten(&self.b, &self.d, &y_w);
+        let whitened = if have_z {
+            &self.b * z_w
+        } else {
+            whiten(&self.b, &self.d, &y_w)
+        };
         self.ps *= 1.0 - s.cs;
         self.ps
             .axpy((s.cs * (2.0 - s.cs) * s.mueff).sqrt(), &whitened, 1.0);
@@ -340,7 +357,11 @@ impl CmaEs {
             let y = &self.pending[i];
             let mut w = s.weights[k];
             if w < 0.0 {
-                let norm2 = whiten(&self.b, &self.d, y).norm_squared();
+                let norm2 = if have_z {
+                    self.pending_z[i].norm_squared()
+                } else {
+                    whiten(&self.b, &self.d, y).norm_squared()
+                };
                 w *= nf / norm2.max(1e-300);
             }
             if w != 0.0 {
