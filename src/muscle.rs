@@ -49,6 +49,10 @@ pub fn passive_force_length(l: f64) -> f64 {
     }
 }
 
+/// Force-balance residual (fraction of F_max) above which a Newton fibre length is taken as
+/// failed and the bracketed search is run instead.
+const NEWTON_FALLBACK_RESIDUAL: f64 = 1e-3;
+
 /// d f_T / d ε of [`tendon_force`].
 fn tendon_force_slope(strain: f64) -> f64 {
     if strain > 0.0 {
@@ -226,8 +230,7 @@ impl MuscleParams {
             self.velocity_scale,
             self.fibre_height * self.fibre_height,
         );
-        let mut l = start.clamp(min, max);
-        for _ in 0..iterations {
+        let residual_and_slope = |l: f64| {
             let cos = self.cos_pennation(l);
             let strain = (l_mtu - l * cos - self.slack_length) / self.slack_length;
             let (norm_l, norm_v) = (l / lo, (l - previous) / (dt * vs));
@@ -240,18 +243,23 @@ impl MuscleParams {
                 + passive_force_length_slope(norm_l) / lo
                 + self.damping / (dt * vs);
             let slope = tendon_slope - fibre_slope * cos - fibre * h2 / (l * l * l * cos);
+            (residual, slope)
+        };
+        let mut l = start.clamp(min, max);
+        for _ in 0..iterations {
+            let (residual, slope) = residual_and_slope(l);
             if slope >= 0.0 || !slope.is_finite() {
                 break;
             }
             l = (l - residual / slope).clamp(min, max);
         }
+        // Far from equilibrium (a kink of the curves, a bound): the bracketed search instead.
+        if residual_and_slope(l).0.abs() > NEWTON_FALLBACK_RESIDUAL {
+            return self.equilibrium_length(a, l_mtu, Some(previous), |l| (l - previous) / dt);
+        }
         l
     }
 
-    /// Fibre length (m) whose tendon force balances the fibre force, with fibre velocity given as
-    /// a function of the fibre length (implicit step, or zero for static equilibrium).
-    /// The residual F_T − F_M·cos α decreases with fibre length wherever the damping term acts,
-    /// so a bracketed Illinois (regula falsi) search converges robustly.
     fn equilibrium_length(
         &self,
         a: f64,

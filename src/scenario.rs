@@ -1257,8 +1257,8 @@ impl Scenario {
 
     /// The same scenario integrated at `time_step` (s) on its model and on every
     /// `also_scored_on` model: the check that a result is not an artefact of its step (half
-    /// the step is the usual one). Refused unless 0 < `time_step` <= 0.01 s, the bound a model
-    /// file's step has.
+    /// the step is the usual one). Refused outside 1e-5–5e-3 s, the bounds a model file's step
+    /// has.
     pub fn with_time_step(mut self, time_step: f64) -> Result<Self, String> {
         use crate::model::load::{MAX_TIME_STEP, MIN_TIME_STEP};
         if !(MIN_TIME_STEP..=MAX_TIME_STEP).contains(&time_step) {

@@ -242,7 +242,7 @@ fn integration_settings_are_checked_at_their_field() {
             "crba_impulse.ron",
             "joints: Multibody",
             "joints: Impulse",
-            "`dynamics: Crba` needs `joints: Multibody`",
+            "`joints: Impulse` runs rapier's pipeline: it needs `dynamics: Rapier, friction: Explicit`",
         ),
         (
             "substeps.ron",

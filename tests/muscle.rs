@@ -249,3 +249,57 @@ fn sitting_stretches_the_re_attached_hamstrings_of_the_prosthesis_model() {
         "Appendix F: {appendix_f} N against {residual} N"
     );
 }
+
+/// Newton fibre lengths match the bracketed search, and where Newton's few iterations end far
+/// from equilibrium (a sudden stretch from slack past the tendon's kink) the step falls back to
+/// the bracketed search rather than returning an unbalanced fibre.
+#[test]
+fn newton_fibre_lengths_match_the_bracketed_search_and_fall_back_where_they_cannot() {
+    let m = model("scenarios/models/baseline.ron");
+    let md = &m.muscle_dynamics;
+    let v = m.muscle_index("vasti_r").unwrap();
+    let bracketed = MuscleParams {
+        fibre_solver: sts_opt::model::FibreSolver::Bracketed,
+        ..MuscleParams::new(&m.muscles[v], md)
+    };
+    let newton = |iterations| MuscleParams {
+        fibre_solver: sts_opt::model::FibreSolver::Newton { iterations },
+        ..bracketed
+    };
+    let slack = bracketed.slack_length + 0.9 * bracketed.optimal_length;
+    let dt = 1e-3;
+    // A smooth lengthening: three iterations agree with the bracketed search.
+    let (mut a, mut b) = (
+        MuscleState::equilibrium(&bracketed, 0.3, slack + 0.1 * bracketed.optimal_length),
+        MuscleState::equilibrium(&bracketed, 0.3, slack + 0.1 * bracketed.optimal_length),
+    );
+    for k in 0..200 {
+        let l = slack + 0.1 * bracketed.optimal_length + 0.02 * (k as f64 * dt * 6.0).sin();
+        let fa = a.step(&bracketed, md, 0.5, l, 0.0, dt).force;
+        let fb = b.step(&newton(3), md, 0.5, l, 0.0, dt).force;
+        assert!(
+            (fa - fb).abs() < 1e-3 * bracketed.max_force,
+            "{k}: {fa} vs {fb}"
+        );
+    }
+    // From a slack tendon, one step stretched by 5 cm: one Newton iteration cannot reach the
+    // balance; the result is the bracketed search's.
+    let start = MuscleState::equilibrium(&bracketed, 0.05, slack - 0.02);
+    let (mut a, mut b) = (start, start);
+    let fa = a.step(&bracketed, md, 1.0, slack + 0.03, 0.0, dt);
+    let fb = b.step(&newton(1), md, 1.0, slack + 0.03, 0.0, dt);
+    let balance = |p: &MuscleParams, s: &MuscleState, out: &MuscleOutput| {
+        let (f_m, _) = p.fibre_force(out.activation, s.fibre_length, out.fibre_velocity);
+        (p.tendon_force_at(out.mtu_length, s.fibre_length) - f_m * p.cos_pennation(s.fibre_length))
+            .abs()
+    };
+    eprintln!(
+        "stretch: bracketed {:.1} N, Newton(1) {:.1} N; imbalance {:.2e} / {:.2e} N",
+        fa.force,
+        fb.force,
+        balance(&bracketed, &a, &fa),
+        balance(&newton(1), &b, &fb)
+    );
+    assert!(balance(&newton(1), &b, &fb) < 1e-3 * bracketed.max_force);
+    assert!((fa.force - fb.force).abs() < 1e-3 * bracketed.max_force);
+}

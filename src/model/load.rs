@@ -1284,15 +1284,15 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         ));
     }
     use crate::model::{Dynamics, FibreSolver, FrictionIntegration, JointFormulation};
-    if s.integration.dynamics == Dynamics::Crba
-        && s.integration.joints != JointFormulation::Multibody
+    if s.integration.joints != JointFormulation::Multibody
+        && (s.integration.dynamics == Dynamics::Crba
+            || s.integration.friction == FrictionIntegration::Implicit)
     {
         c.error(
-            sources.field(int_at, "dynamics"),
-            "integration: `dynamics: Crba` needs `joints: Multibody` (it works on the multibody's tree)".into(),
+            sources.field(int_at, "joints"),
+            "integration: `joints: Impulse` runs rapier's pipeline: it needs `dynamics: Rapier, friction: Explicit` (the fast step's `Crba` and `Implicit`, also the defaults, work on the multibody)".into(),
         );
-    }
-    if s.integration.friction == FrictionIntegration::Implicit
+    } else if s.integration.friction == FrictionIntegration::Implicit
         && s.integration.dynamics != Dynamics::Crba
     {
         c.error(

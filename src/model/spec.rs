@@ -389,7 +389,9 @@ pub enum Dynamics {
 pub enum FibreSolver {
     /// A bracketed Illinois search to 1e-9 of l_opt (about ten residual evaluations).
     Bracketed,
-    /// Newton's method from the last step's fibre length with the analytic derivative, a fixed
+    /// Newton's method from the fibre length extrapolated with the last step's fibre velocity, with
+    /// the analytic derivative and a fall-back to the bracketed search where it ends far from
+    /// equilibrium; a fixed
     /// number of iterations (3 match the bracketed search to within the time step's own error).
     Newton {
         /// Iterations per step, 1–10.

@@ -3,6 +3,11 @@
 //! with a diagonal covariance (sep-CMA-ES, Ros & Hansen 2008) for controllers with hundreds of
 //! parameters.
 //!
+//! Cost per generation is O(λ·n²) apart from the eigendecomposition: samples are y = B·(D∘z) and
+//! C^{-1/2}·y = B·z from the kept draws z; C is decomposed again after pycma's lazy gap of
+//! 0.5·λ/((c1 + cμ)·n) evaluations (the tutorial's gap is a fifth of that). A run of this version
+//! does not retrace, draw for draw, a run of an earlier one with the same seed.
+//!
 //! Ask/tell: [`CmaEs::ask`] samples λ candidates (reflected into the bounds), [`CmaEs::tell`]
 //! takes their scores and updates the distribution from the *unreflected* samples. The whole
 //! state, random generator included, is serde data, so a resumed optimisation continues exactly.
@@ -375,6 +380,7 @@ impl CmaEs {
         self.generation += 1;
         self.evaluations += scores.len() as u64;
         self.pending.clear();
+        self.pending_z.clear();
         // The lazy gap of pycma (`lazy_gap_evals` 0.5): decompose C again once
         // 0.5·λ/((c1 + cμ)·n) evaluations have passed since the last time.
         if s.covariance == Covariance::Diagonal

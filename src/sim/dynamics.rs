@@ -310,7 +310,8 @@ impl TreeDynamics {
     }
 
     /// Forms M̃ = M + diag(`extra_diagonal`) by the Composite-Rigid-Body algorithm and factorises
-    /// it in place as LᵀDL. `extra_diagonal` holds dt·damping + dt²·stiffness per DoF.
+    /// it in place as LᵀDL. `extra_diagonal` holds dt·damping + dt²·stiffness (+ armature) per DoF
+    /// ([`implicit_joint_terms`]).
     pub fn factorise_mass_matrix(&mut self, extra_diagonal: &[f64]) {
         let n = self.ndofs;
         self.composite.copy_from_slice(&self.inertia);

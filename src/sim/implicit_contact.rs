@@ -182,14 +182,19 @@ impl ImplicitContact {
         self.solve_system(dt);
         self.linearise(v_t, true);
         self.solve_system(dt);
-        let mut release = false;
-        for i in 0..m {
-            if !self.released[i] && self.forces[i].dot(&self.pairs[i].normal) < 0.0 {
-                self.released[i] = true;
-                release = true;
+        // Release every pair that would pull, and solve again, until none does (each round
+        // releases at least one pair, so at most m rounds).
+        loop {
+            let mut release = false;
+            for i in 0..m {
+                if !self.released[i] && self.forces[i].dot(&self.pairs[i].normal) < 0.0 {
+                    self.released[i] = true;
+                    release = true;
+                }
             }
-        }
-        if release {
+            if !release {
+                break;
+            }
             self.linearise(v_t, true);
             self.solve_system(dt);
         }

@@ -222,7 +222,8 @@ struct CrbaStep {
     body_forces: Vec<(Vector3<f64>, Vector3<f64>)>,
     /// External wrench per multibody link.
     wrenches: Vec<Vector6<f64>>,
-    /// Generalised velocity (rapier's order), force, dt·D + dt²·K diagonal, and displacement.
+    /// Generalised velocity (rapier's order), force, Newton–Euler bias, dt·D + dt²·K diagonal and
+    /// displacement.
     velocity: Vec<f64>,
     force: Vec<f64>,
     bias: Vec<f64>,
@@ -369,6 +370,13 @@ impl Simulation {
             steps: 0,
         };
         sim.crba = sim.build_crba();
+        if sim.crba.is_none() && sim.model.dynamics == Dynamics::Crba {
+            // A lone free body has no multibody: rapier's pipeline steps it, with explicit
+            // contacts; the model says so, for whoever reads it back.
+            let model = Arc::make_mut(&mut sim.model);
+            model.dynamics = Dynamics::Rapier;
+            model.friction_integration = FrictionIntegration::Explicit;
+        }
         sim.read_state();
         let a0 = sim.model.muscle_dynamics.initial_activation;
         for m in 0..sim.model.muscles.len() {
