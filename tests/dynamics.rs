@@ -371,3 +371,47 @@ fn a_diverging_fast_step_ends_with_a_reason_not_a_panic() {
     );
     assert!(score.reason.is_some());
 }
+
+/// The prosthesis model standing, every joint servoed (`tests/data/standing_hold.ron`), its light
+/// capsule foot carrying at least a tenth of body weight (measured: a fifth), for 2 s at 1 ms: on
+/// the fast step it neither chatters nor diverges (2 friction reversals); with explicit contacts
+/// on rapier's pipeline at the same step it does one or the other (rapier quarantines a body at
+/// 0.019 s).
+#[test]
+fn a_loaded_light_prosthetic_foot_at_one_millisecond_neither_chatters_nor_diverges() {
+    let stand = |integration: Integration| {
+        let m = with_integration(&model("tests/data/standing_hold.ron"), integration);
+        let mut sim = Simulation::new(m.clone());
+        let q0 = sim.state().q.clone();
+        let mut c = common::HoldController::new(&m, &q0, m.muscle_dynamics.min_excitation);
+        c.kp = 3000.0;
+        c.kd = 10.0;
+        let foot = m.contact_group_index("foot_l").unwrap();
+        let mut least_load = f64::INFINITY;
+        while sim.state().time < 2.0 {
+            if let Err(e) = sim.step(&mut c) {
+                return Err(e.to_string());
+            }
+            if sim.state().time > 0.5 {
+                least_load = least_load.min(sim.state().contacts[foot].force.y);
+            }
+        }
+        Ok((sim.friction_reversals(), least_load / m.weight()))
+    };
+    let (reversals, load) = stand(fast(0.001)).expect("the fast step stands");
+    let explicit = stand(Integration {
+        dt: 0.001,
+        ..REFERENCE
+    });
+    eprintln!(
+        "1 ms: {reversals} friction reversals, the prosthetic foot carrying at least {:.0} % of \
+         body weight after 0.5 s; rapier explicit at 1 ms: {explicit:?}",
+        load * 100.0
+    );
+    assert!(reversals <= 10, "{reversals} friction reversals");
+    assert!(load > 0.1, "the prosthetic foot is loaded: {load}");
+    assert!(
+        explicit.is_err() || explicit.as_ref().is_ok_and(|(r, _)| *r > 1000),
+        "explicit contacts at 1 ms: {explicit:?}"
+    );
+}
