@@ -351,8 +351,8 @@ enum Command {
         /// Simulated time in s.
         #[arg(long, default_value_t = 5.0)]
         duration: f64,
-        /// Joint formulation to measure (overrides the model file) [possible values: multibody,
-        /// impulse]; impulse joints run rapier's pipeline with explicit contacts.
+        /// Joint formulation to measure (overrides the model file); impulse joints run rapier's
+        /// pipeline with explicit contacts.
         #[arg(long, value_parser = ["multibody", "impulse"])]
         joints: Option<String>,
         /// rapier substeps per step (overrides the model file; rapier's pipeline only).
