@@ -182,8 +182,10 @@ enum Command {
         #[arg(long)]
         scenario: Option<PathBuf>,
     },
-    /// Re-simulate a parameter file (or a run folder's best.par): writes trajectory.sto/.csv and
-    /// score.json (total and per-term breakdown) to --out, and prints the score.
+    /// Re-simulate a parameter file (or a run folder's best.par) and print the score. Writes to
+    /// --out: trajectory.sto and trajectory.csv (every state column), score.json (total and
+    /// per-term breakdown), motion.mot (OpenSim coordinates, rad and m) and external_loads.mot with
+    /// external_loads.xml (the contact forces as OpenSim external loads).
     Eval {
         /// A .par file or a run folder.
         input: PathBuf,
