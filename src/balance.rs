@@ -2,7 +2,7 @@
 //! a nudge die out or grow?
 //!
 //! A search scores a rise over a fixed horizon, so a stand that is a slow fall timed to end just
-//! after it meets every criterion (README, "Robustness": the committed prosthesis result falls
+//! after it meets every criterion (docs/results.md, "Robustness": the committed prosthesis result falls
 //! at 5.6 s). This re-simulates the result for longer (`until`, by default twice the horizon),
 //! with the scenario's give-up and fall rules, and beside it a twin nudged once by a tiny
 //! actuator torque ([`crate::stability`]) whose growth rate is fitted up to the horizon only, so
@@ -18,7 +18,7 @@ use crate::scenario::Scenario;
 use crate::sim::steps_in;
 use serde::{Deserialize, Serialize};
 
-/// Torque (Nm) of the default nudge: in the linear range at 0.125 ms (README, "Robustness").
+/// Torque (Nm) of the default nudge: in the linear range at 0.125 ms (docs/results.md, "Robustness").
 pub const NUDGE_TORQUE: f64 = 1e-3;
 
 /// Seconds after the task's start (the time the pelvis must be standing by) at which the default

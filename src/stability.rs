@@ -1,7 +1,7 @@
 //! The divergence term's twin simulation: is the motion an attractor?
 //!
 //! A noiseless simulation can be tuned to stay within every criterion for the horizon it is
-//! scored over while being unstable, so that any change of 0.1 % ends it (README,
+//! scored over while being unstable, so that any change of 0.1 % ends it (docs/results.md,
 //! "Robustness"). This measures that directly: a clone of the simulation, nudged once by a tiny
 //! actuator torque, runs beside it, and the growth rate of the distance between the two centres
 //! of mass is fitted by least squares to ln d(t). A stable stand pulls the twin back (negative

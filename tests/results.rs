@@ -122,7 +122,7 @@ fn committed_prosthesis(overrides: &[&str]) -> (Scenario, Vec<f64>) {
 /// horizon: continued past 5.5 s it goes down to the prosthetic side within half a second, and
 /// the balance check's rate, fitted up to the horizon while the motion goes on, is bit for bit
 /// that divergence term (the check's default nudge is the same: 1 mNm of lumbar torque 0.5 s
-/// after the task's start, fitted from 0.5 s later). README, "Robustness".
+/// after the task's start, fitted from 0.5 s later). docs/results.md, "Robustness".
 #[test]
 fn the_committed_stand_runs_away_from_a_nudge_and_falls_after_its_horizon() {
     let evaluate = |divergence: Option<String>| {
