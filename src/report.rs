@@ -245,6 +245,12 @@ pub fn write_report(
         y,
         dashed,
     };
+    // The prosthesis is on the left: its plots name the sides intact and prosthetic.
+    let (right, left) = if model.passive_joints.is_empty() {
+        ("right", "left")
+    } else {
+        ("intact", "prosthetic")
+    };
     let mut angle_charts = Vec::new();
     for (title, stem) in [
         ("hip flexion", "hip_flexion"),
@@ -258,8 +264,8 @@ pub fn write_report(
             x_label: x_label.clone(),
             y_label: "deg".into(),
             series: vec![
-                line("right", deg(&format!("{stem}_r"))?, false),
-                line("left", deg(&format!("{stem}_l"))?, true),
+                line(right, deg(&format!("{stem}_r"))?, false),
+                line(left, deg(&format!("{stem}_l"))?, true),
             ],
             markers: markers.clone(),
         });
@@ -300,8 +306,8 @@ pub fn write_report(
                 x_label: x_label.clone(),
                 y_label: "N".into(),
                 series: vec![
-                    line("right foot", ground_load(t, "foot_r")?, false),
-                    line("left foot", ground_load(t, "foot_l")?, true),
+                    line(&format!("{right} foot"), ground_load(t, "foot_r")?, false),
+                    line(&format!("{left} foot"), ground_load(t, "foot_l")?, true),
                     line("seat", column(t, "seat_force_y")?, false),
                 ],
                 markers: markers.clone(),
@@ -333,7 +339,7 @@ pub fn write_report(
         v
     };
     for (file, quantity, unit) in [
-        ("activations.svg", "activation", "-"),
+        ("activations.svg", "activation", "activation (0–1)"),
         ("muscle_forces.svg", "force", "N"),
     ] {
         let charts: Vec<Chart> = muscle_stems
@@ -342,7 +348,7 @@ pub fn write_report(
                 let mut series = Vec::new();
                 for (side, dashed) in [("r", false), ("l", true)] {
                     if let Ok(y) = column(t, &format!("{stem}_{side}.{quantity}")) {
-                        series.push(line(if side == "r" { "right" } else { "left" }, y, dashed));
+                        series.push(line(if side == "r" { right } else { left }, y, dashed));
                     }
                 }
                 Chart {
@@ -378,7 +384,7 @@ pub fn write_report(
         knee_charts.push(Chart {
             title: format!(
                 "knee {} (seat-off to standing)",
-                if k == 0 { "right" } else { "left" }
+                if k == 0 { right } else { left }
             ),
             x_label: "knee angle (deg)".into(),
             y_label: "knee moment (Nm)".into(),
