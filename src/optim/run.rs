@@ -486,10 +486,10 @@ pub fn drive(
                 log(
                     dir,
                     &format!(
-                        "round {} member {k}: {} (best {:?})",
+                        "round {} member {k}: {} (best {})",
                         cp.round,
                         m.done.as_deref().unwrap_or(""),
-                        m.best
+                        m.best.map_or("none yet".to_string(), |b| format!("{b:.6}"))
                     ),
                 );
             }
