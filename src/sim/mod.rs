@@ -657,7 +657,7 @@ impl Simulation {
     /// How many times, over all steps so far, a contact's friction force (above
     /// [`REVERSAL_FORCE_THRESHOLD`]) pointed against its direction of the step before. A few are
     /// physical (a foot that stops sliding); one per step and contact is the period-two chatter of
-    /// an explicit friction force too stiff for the time step (docs/simulation.md, "Time step and speed").
+    /// an explicit friction force too stiff for the time step (docs/physics.md, "Time step and speed").
     pub fn friction_reversals(&self) -> u64 {
         self.friction_reversals
     }
