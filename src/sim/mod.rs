@@ -261,6 +261,28 @@ fn record_friction(previous: &mut Vector3<f64>, friction: Vector3<f64>, reversal
     *previous = friction;
 }
 
+/// Adds one contact pair's force `f` (N, world) at `point` with unit normal `normal` to its
+/// group's output (`chair`: the pair is against the chair) and its normal force to the group's
+/// centre-of-pressure weight `weight` (N); [`Simulation::finish_contact_outputs`] turns the sums
+/// into the centre of pressure and the moment about it.
+fn add_to_group(
+    group: &mut ContactOutput,
+    weight: &mut f64,
+    chair: bool,
+    point: &Vector3<f64>,
+    normal: &Vector3<f64>,
+    f: &Vector3<f64>,
+) {
+    group.force += f;
+    if chair {
+        group.chair_force += f;
+    }
+    let fn_ = f.dot(normal).max(0.0);
+    group.cop += point * fn_;
+    group.torque += point.cross(f);
+    *weight += fn_;
+}
+
 /// Adds force `f` (N, world, through the centre of mass) and torque `t` (Nm, world) to model
 /// body `body`: to our own step's body forces with `dynamics: Crba`, else to rapier's body.
 fn add_body_force(
@@ -590,15 +612,14 @@ impl Simulation {
                     let point = Point3::from(pen.point);
                     let v = self.point_velocity(c.body, &point);
                     let f = contact::contact_force(props, radius, &pen, &v, v_t);
-                    let g = &mut self.state.contacts[c.group];
-                    g.force += f;
-                    if k == CHAIR_ENVIRONMENT {
-                        g.chair_force += f;
-                    }
-                    let fn_ = f.dot(&pen.normal).max(0.0);
-                    g.cop += pen.point * fn_;
-                    g.torque += pen.point.cross(&f);
-                    self.contact_weights[c.group] += fn_;
+                    add_to_group(
+                        &mut self.state.contacts[c.group],
+                        &mut self.contact_weights[c.group],
+                        k == CHAIR_ENVIRONMENT,
+                        &pen.point,
+                        &pen.normal,
+                        &f,
+                    );
                     if apply {
                         record_friction(
                             &mut self.previous_friction[pair],
@@ -636,15 +657,14 @@ impl Simulation {
         for ((pair, f), &(slot, group, chair)) in
             solver.pairs.iter().zip(&solver.forces).zip(&crba.pair_info)
         {
-            let g = &mut self.state.contacts[group];
-            g.force += f;
-            if chair {
-                g.chair_force += f;
-            }
-            let fn_ = f.dot(&pair.normal).max(0.0);
-            g.cop += pair.point * fn_;
-            g.torque += pair.point.cross(f);
-            self.contact_weights[group] += fn_;
+            add_to_group(
+                &mut self.state.contacts[group],
+                &mut self.contact_weights[group],
+                chair,
+                &pair.point,
+                &pair.normal,
+                f,
+            );
             record_friction(
                 &mut self.previous_friction[slot],
                 f - pair.normal * f.dot(&pair.normal),

@@ -317,14 +317,10 @@ impl World {
     ) {
         match self.formulation {
             JointFormulation::Multibody => {
-                let link = self.multibody_joints.rigid_body_link(self.handles[0]);
-                let mb = link
-                    .and_then(|l| self.multibody_joints.get_multibody(l.multibody))
-                    .expect("multibody exists");
+                self.read_poses(poses);
+                let mb = self.multibody();
                 let qd = mb.generalized_velocity();
                 for (i, &id) in self.links.iter().enumerate() {
-                    let lk = mb.link(id).expect("link exists");
-                    poses[i] = pose_to_na(lk.local_to_world());
                     let twist = mb.body_jacobian(id) * qd;
                     linvel[i] = Vector3::new(twist[0], twist[1], twist[2]);
                     angvel[i] = Vector3::new(twist[3], twist[4], twist[5]);
