@@ -53,6 +53,10 @@ pub fn passive_force_length(l: f64) -> f64 {
 /// failed and the bracketed search is run instead.
 const NEWTON_FALLBACK_RESIDUAL: f64 = 1e-3;
 
+/// Force-balance residual (fraction of F_max) at which Newton stops before its iteration limit:
+/// far below any force the model resolves (1 µN for a 1 kN muscle).
+const NEWTON_CONVERGED_RESIDUAL: f64 = 1e-9;
+
 /// d f_T / d ε of [`tendon_force`].
 fn tendon_force_slope(strain: f64) -> f64 {
     if strain > 0.0 {
@@ -246,15 +250,24 @@ impl MuscleParams {
             (residual, slope)
         };
         let mut l = start.clamp(min, max);
+        let mut residual = f64::INFINITY;
         for _ in 0..iterations {
-            let (residual, slope) = residual_and_slope(l);
+            let slope;
+            (residual, slope) = residual_and_slope(l);
+            if residual.abs() <= NEWTON_CONVERGED_RESIDUAL {
+                return l;
+            }
             if slope >= 0.0 || !slope.is_finite() {
                 break;
             }
             l = (l - residual / slope).clamp(min, max);
+            residual = f64::INFINITY;
+        }
+        if residual.is_infinite() {
+            residual = residual_and_slope(l).0;
         }
         // Far from equilibrium (a kink of the curves, a bound): the bracketed search instead.
-        if residual_and_slope(l).0.abs() > NEWTON_FALLBACK_RESIDUAL {
+        if residual.abs() > NEWTON_FALLBACK_RESIDUAL {
             return self.equilibrium_length(a, l_mtu, Some(previous), |l| (l - previous) / dt);
         }
         l

@@ -321,15 +321,16 @@ fn the_committed_baseline_rise_at_one_millisecond_follows_a_fine_explicit_step()
 }
 
 /// The committed prosthesis rise keeps its intact foot tapping in a reflex clonus (about 10 Hz)
-/// while seated; the fast step holds that oscillation's phase to 1° at 0.5 ms, not at 1 ms.
+/// while seated; the fast step holds that oscillation's phase to 1° at 0.25 ms, not at 0.5 ms
+/// (1.08°) or 1 ms (1.67°).
 #[test]
-fn the_committed_prosthesis_rise_at_half_a_millisecond_follows_a_fine_explicit_step() {
+fn the_committed_prosthesis_rise_at_a_quarter_millisecond_follows_a_fine_explicit_step() {
     let (reference, _) = committed_rise("prosthesis", REFERENCE);
     let path = common::path("results/prosthesis/scenario.ron");
     let model = load_scenario(&path, &[]).unwrap().model;
     assert_close(
-        "prosthesis at 0.5 ms",
-        committed_rise("prosthesis", fast(0.0005)),
+        "prosthesis at 0.25 ms",
+        committed_rise("prosthesis", fast(0.00025)),
         &reference,
         &model,
     );

@@ -391,10 +391,10 @@ pub enum FibreSolver {
     Bracketed,
     /// Newton's method from the fibre length extrapolated with the last step's fibre velocity, with
     /// the analytic derivative and a fall-back to the bracketed search where it ends far from
-    /// equilibrium; a fixed
-    /// number of iterations (3 match the bracketed search to within the time step's own error).
+    /// equilibrium; at most `iterations` steps, fewer once the force balance is within 1e-9 of
+    /// F_max (3 match the bracketed search to within the time step's own error).
     Newton {
-        /// Iterations per step, 1–10.
+        /// Most iterations per step, 1–10.
         iterations: usize,
     },
 }

@@ -1,7 +1,9 @@
 //! Our own per-step skeleton dynamics on rapier's multibody data (`integration.dynamics: Crba`).
 //!
-//! Rapier keeps the skeleton: link poses, joint coordinates and the motion subspace of every joint
-//! come from its public multibody API (`forward_kinematics`, `body_jacobian`, `apply_displacements`).
+//! Rapier keeps the skeleton: joint coordinates, each joint's transform and motion subspace come
+//! from its public multibody API (`apply_displacements`, `MultibodyJoint::body_to_parent`,
+//! `MultibodyJoint::jacobian`); the link poses are composed here, without rapier's per-link
+//! Jacobians over all DoFs.
 //! The dynamics are computed here, in world-frame spatial algebra (Featherstone, *Rigid Body
 //! Dynamics Algorithms*, ch. 2, 5 and 6):
 //!
@@ -9,13 +11,17 @@
 //!   dt·D + dt²·K (M̃);
 //! - its tree-sparse LᵀDL factorisation (fill-in only along each DoF's ancestor chain);
 //! - Recursive Newton–Euler bias forces (gravity, Coriolis, centrifugal, minus external wrenches);
-//! - sparse products with a body's spatial Jacobian, for contact effective masses J·M̃⁻¹·Jᵀ.
+//! - sparse products with a body's spatial Jacobian, and M̃ plus a body's 6 × 6 contact term
+//!   Ĵᵀ·C·Ĵ factorised in the same tree-sparse way (for the implicit contacts).
 //!
 //! A spatial motion vector is `[ω; v_O]` (angular velocity; velocity of the body point at the world
 //! origin), a spatial force `[n_O; f]` (moment about the world origin; force). Every buffer is sized
 //! when the tree is built: nothing here allocates per step.
 
-use rapier3d_f64::na::{Matrix3, Matrix6, Quaternion, UnitQuaternion, Vector3, Vector6};
+use rapier3d_f64::math::Pose;
+use rapier3d_f64::na::{
+    Isometry3, Matrix3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 use rapier3d_f64::prelude::Multibody;
 
 /// Marks "no parent" in the DoF and link parent tables.
@@ -122,13 +128,13 @@ pub struct TreeDynamics {
     /// First generalised velocity of each link's joint, and how many it has.
     first_dof: Vec<usize>,
     dof_count: Vec<usize>,
-    /// DoF parent λ(k): the previous DoF on the path to the root ([`NONE`] at the root).
-    dof_parent: Vec<usize>,
     /// Mass (kg) and principal inertia (kg·m², body axes) of each link; zero for a fixed anchor.
     link_mass: Vec<f64>,
     link_principal_inertia: Vec<Vector3<f64>>,
     /// Motion subspace column of each DoF (world frame, about the origin).
     columns: Vec<Vector6<f64>>,
+    /// Pose of each link (centre of mass and axes, world).
+    pose: Vec<Pose>,
     /// Spatial inertia of each link about the origin.
     inertia: Vec<Matrix6<f64>>,
     /// Centre of mass of each link (m, world).
@@ -139,8 +145,17 @@ pub struct TreeDynamics {
     /// Accelerations and forces of the Newton–Euler passes, per link.
     acceleration: Vec<Vector6<f64>>,
     force: Vec<Vector6<f64>>,
-    /// M̃ and then its LᵀDL factor, row-major ndofs × ndofs (only tree entries are read).
-    factor: Vec<f64>,
+    /// Each DoF's ancestors, nearest first: `ancestors[row_start[k]..row_start[k + 1]]`. A
+    /// tree-sparse matrix is kept in the same layout: its diagonal, and per DoF k one row of the
+    /// entries (k, j) for its ancestors j, contiguous.
+    ancestors: Vec<usize>,
+    row_start: Vec<usize>,
+    /// M̃ (diagonal and ancestor rows).
+    mass_diagonal: Vec<f64>,
+    mass_rows: Vec<f64>,
+    /// The LᵀDL factor of M̃, or of M̃ plus contact terms: D and the rows of L.
+    factor_diagonal: Vec<f64>,
+    factor_rows: Vec<f64>,
     /// The DoFs on each link's path to the root, deepest first.
     link_path: Vec<Vec<usize>>,
     /// 1/D of the factor.
@@ -191,6 +206,16 @@ impl TreeDynamics {
                 assert!(dof_parent[k] == NONE || dof_parent[k] < k);
             }
         }
+        let mut ancestors = Vec::new();
+        let mut row_start = vec![0];
+        for k in 0..ndofs {
+            let mut j = dof_parent[k];
+            while j != NONE {
+                ancestors.push(j);
+                j = dof_parent[j];
+            }
+            row_start.push(ancestors.len());
+        }
         let link_path = (0..n_links)
             .map(|id| {
                 let mut path = Vec::new();
@@ -208,17 +233,22 @@ impl TreeDynamics {
             link_parent,
             first_dof,
             dof_count,
-            dof_parent,
             link_mass,
             link_principal_inertia: link_inertia,
             columns: vec![Vector6::zeros(); ndofs],
+            pose: vec![Pose::IDENTITY; n_links],
             inertia: vec![Matrix6::zeros(); n_links],
             com: vec![Vector3::zeros(); n_links],
             velocity: vec![Vector6::zeros(); n_links],
             composite: vec![Matrix6::zeros(); n_links],
             acceleration: vec![Vector6::zeros(); n_links],
             force: vec![Vector6::zeros(); n_links],
-            factor: vec![0.0; ndofs * ndofs],
+            mass_diagonal: vec![0.0; ndofs],
+            mass_rows: vec![0.0; ancestors.len()],
+            factor_diagonal: vec![0.0; ndofs],
+            factor_rows: vec![0.0; ancestors.len()],
+            ancestors,
+            row_start,
             inverse_diagonal: vec![0.0; ndofs],
         }
     }
@@ -233,13 +263,20 @@ impl TreeDynamics {
         self.ndofs
     }
 
-    /// Reads the configuration of `multibody` (after its `forward_kinematics`): every joint's
-    /// motion subspace and every link's spatial inertia, then the link velocities for the
-    /// generalised velocities `qdot` (rapier's order).
+    /// Forward kinematics of `multibody`'s joint coordinates: every link's pose (parent's pose
+    /// times rapier's joint transform `body_to_parent`), its spatial inertia, and every joint's
+    /// motion subspace (rapier's joint Jacobian, moved to the world origin), then the link
+    /// velocities for the generalised velocities `qdot` (rapier's order). Only each joint's own
+    /// columns are formed: no per-link Jacobian over all DoFs.
     pub fn update_kinematics(&mut self, multibody: &Multibody, qdot: &[f64]) {
         for id in 0..self.link_parent.len() {
-            let link = multibody.link(id).expect("link ids are dense");
-            let pose = link.local_to_world();
+            let joint = multibody.link(id).expect("link ids are dense").joint();
+            let parent = match self.link_parent[id] {
+                NONE => Pose::IDENTITY,
+                p => self.pose[p],
+            };
+            let pose = parent * joint.body_to_parent();
+            self.pose[id] = pose;
             let c = Vector3::new(pose.translation.x, pose.translation.y, pose.translation.z);
             let r = pose.rotation;
             let rot = UnitQuaternion::new_unchecked(Quaternion::new(r.w, r.x, r.y, r.z))
@@ -249,16 +286,43 @@ impl TreeDynamics {
                 rot * Matrix3::from_diagonal(&self.link_principal_inertia[id]) * rot.transpose();
             self.inertia[id] = spatial_inertia(self.link_mass[id], &c, &ic);
             self.com[id] = c;
-            let jacobian = multibody.body_jacobian(id);
-            for a in 0..self.dof_count[id] {
-                let k = self.first_dof[id] + a;
-                let v = Vector3::new(jacobian[(0, k)], jacobian[(1, k)], jacobian[(2, k)]);
-                let w = Vector3::new(jacobian[(3, k)], jacobian[(4, k)], jacobian[(5, k)]);
-                // rapier's rows give the centre of mass's velocity; ours the origin point's.
-                self.columns[k] = spatial(w, v - w.cross(&c));
+            let ndofs = self.dof_count[id];
+            if ndofs == 0 {
+                continue;
+            }
+            // Rows 0–2: the joint's linear velocity per coordinate, rows 3–5 its angular
+            // velocity (world axes), taken at the joint's anchor on the link; rapier takes a
+            // root's at its centre of mass.
+            let mut joint_jacobian = Matrix6::zeros();
+            joint.jacobian(
+                &(parent.rotation * joint.data.local_frame1.rotation),
+                &mut joint_jacobian.columns_mut(0, ndofs),
+            );
+            let anchor = if self.link_parent[id] == NONE {
+                c
+            } else {
+                let a = pose * joint.data.local_frame2.translation;
+                Vector3::new(a.x, a.y, a.z)
+            };
+            for a in 0..ndofs {
+                let column = joint_jacobian.column(a);
+                let v = Vector3::new(column[0], column[1], column[2]);
+                let w = Vector3::new(column[3], column[4], column[5]);
+                self.columns[self.first_dof[id] + a] = spatial(w, v - w.cross(&anchor));
             }
         }
         self.update_velocities(qdot);
+    }
+
+    /// Pose of link `id` (its centre of mass and axes, world) from the last
+    /// [`Self::update_kinematics`].
+    pub fn link_pose(&self, id: usize) -> Isometry3<f64> {
+        let p = &self.pose[id];
+        let r = p.rotation;
+        Isometry3::from_parts(
+            Translation3::new(p.translation.x, p.translation.y, p.translation.z),
+            UnitQuaternion::new_unchecked(Quaternion::new(r.w, r.x, r.y, r.z)),
+        )
     }
 
     /// Link velocities for generalised velocities `qdot`, at the configuration last read.
@@ -309,11 +373,10 @@ impl TreeDynamics {
         }
     }
 
-    /// Forms M̃ = M + diag(`extra_diagonal`) by the Composite-Rigid-Body algorithm and factorises
-    /// it in place as LᵀDL. `extra_diagonal` holds dt·damping + dt²·stiffness (+ armature) per DoF
-    /// ([`implicit_joint_terms`]).
-    pub fn factorise_mass_matrix(&mut self, extra_diagonal: &[f64]) {
-        let n = self.ndofs;
+    /// Forms and keeps M̃ = M + diag(`extra_diagonal`) by the Composite-Rigid-Body algorithm.
+    /// `extra_diagonal` holds dt·damping + dt²·stiffness (+ armature) per DoF
+    /// ([`implicit_joint_terms`]). [`Self::factorise_with_body_terms`] factorises it.
+    pub fn form_mass_matrix(&mut self, extra_diagonal: &[f64]) {
         self.composite.copy_from_slice(&self.inertia);
         for id in (0..self.link_parent.len()).rev() {
             let p = self.link_parent[id];
@@ -322,57 +385,93 @@ impl TreeDynamics {
                 self.composite[p] += c;
             }
         }
-        let h = &mut self.factor;
         for id in 0..self.link_parent.len() {
             for a in 0..self.dof_count[id] {
-                let row = self.first_dof[id] + a;
-                let f = self.composite[id] * self.columns[row];
-                let mut col = row;
-                while col != NONE {
-                    let value = f.dot(&self.columns[col]);
-                    h[row * n + col] = value;
-                    h[col * n + row] = value;
-                    col = self.dof_parent[col];
+                let k = self.first_dof[id] + a;
+                let f = self.composite[id] * self.columns[k];
+                self.mass_diagonal[k] = f.dot(&self.columns[k]) + extra_diagonal[k];
+                let rows = self.row_start[k]..self.row_start[k + 1];
+                for (value, &j) in self.mass_rows[rows.clone()]
+                    .iter_mut()
+                    .zip(&self.ancestors[rows])
+                {
+                    *value = f.dot(&self.columns[j]);
                 }
-            }
-        }
-        for k in 0..n {
-            h[k * n + k] += extra_diagonal[k];
-        }
-        // Featherstone's LTDL (RBDA 6.5): H = Lᵀ·D·L, L unit lower triangular, tree sparse.
-        for k in (0..n).rev() {
-            let inverse = 1.0 / h[k * n + k];
-            self.inverse_diagonal[k] = inverse;
-            let mut i = self.dof_parent[k];
-            while i != NONE {
-                let a = h[k * n + i] * inverse;
-                let mut j = i;
-                while j != NONE {
-                    h[i * n + j] -= a * h[k * n + j];
-                    j = self.dof_parent[j];
-                }
-                h[k * n + i] = a;
-                i = self.dof_parent[i];
             }
         }
     }
 
-    /// The unfactorised M̃ of the current configuration (row-major), for checks against rapier.
-    pub fn mass_matrix(&mut self, extra_diagonal: &[f64]) -> Vec<f64> {
-        let n = self.ndofs;
-        self.factorise_mass_matrix(extra_diagonal);
-        // Rebuild H = Lᵀ D L from the factor (dense; tests only).
-        let mut l = vec![0.0; n * n];
-        let mut d = vec![0.0; n];
-        for k in 0..n {
-            l[k * n + k] = 1.0;
-            d[k] = self.factor[k * n + k];
-            let mut j = self.dof_parent[k];
-            while j != NONE {
-                l[k * n + j] = self.factor[k * n + j];
-                j = self.dof_parent[j];
+    /// Factorises M̃ + Σ Ĵ_bᵀ·C_b·Ĵ_b, the kept M̃ of [`Self::form_mass_matrix`] plus a
+    /// symmetric 6 × 6 term C_b in the spatial velocity of each listed link b (for contacts solved
+    /// implicitly, C_b = −dt·∂w_b/∂V_b). Each term touches only the link's path to the root, whose
+    /// DoFs are all ancestors of one another, so the factor keeps the tree's sparsity.
+    pub fn factorise_with_body_terms(&mut self, terms: &[(usize, Matrix6<f64>)]) {
+        self.factor_diagonal.copy_from_slice(&self.mass_diagonal);
+        self.factor_rows.copy_from_slice(&self.mass_rows);
+        for (link, term) in terms {
+            let path = &self.link_path[*link];
+            for (a, &k) in path.iter().enumerate() {
+                let t = term * self.columns[k];
+                self.factor_diagonal[k] += self.columns[k].dot(&t);
+                // The ancestors of path[a] are path[a + 1..], nearest first: row k's layout.
+                let start = self.row_start[k];
+                for (value, &j) in self.factor_rows[start..start + path.len() - a - 1]
+                    .iter_mut()
+                    .zip(&path[a + 1..])
+                {
+                    *value += self.columns[j].dot(&t);
+                }
             }
         }
+        self.factorise_in_place();
+    }
+
+    /// Featherstone's LTDL (RBDA 6.5) of the factor in place: H = Lᵀ·D·L, L unit lower triangular
+    /// and tree sparse. Row k's ancestors after its t-th are the ancestors of that t-th one, so
+    /// every update is a contiguous run of one row into another.
+    fn factorise_in_place(&mut self) {
+        let n = self.ndofs;
+        for k in (0..n).rev() {
+            let inverse = 1.0 / self.factor_diagonal[k];
+            self.inverse_diagonal[k] = inverse;
+            let start = self.row_start[k];
+            let depth = self.row_start[k + 1] - start;
+            // Ancestors have smaller indices, so their rows lie before row k.
+            let (earlier, rest) = self.factor_rows.split_at_mut(start);
+            let row_k = &mut rest[..depth];
+            let ancestors = &self.ancestors[start..start + depth];
+            for (t, &i) in ancestors.iter().enumerate() {
+                let value = row_k[t];
+                let a = value * inverse;
+                self.factor_diagonal[i] -= a * value;
+                // Row i holds exactly the ancestors after t: depth − t − 1 entries.
+                let len = depth - t - 1;
+                let first = self.row_start[i];
+                let row_i = &mut earlier[first..first + len];
+                let source = &row_k[t + 1..t + 1 + len];
+                for s in 0..len {
+                    row_i[s] -= a * source[s];
+                }
+                row_k[t] = a;
+            }
+        }
+    }
+
+    /// The unfactorised M̃ of the current configuration (row-major), rebuilt from its factor, for
+    /// checks against rapier.
+    pub fn mass_matrix(&mut self, extra_diagonal: &[f64]) -> Vec<f64> {
+        let n = self.ndofs;
+        self.form_mass_matrix(extra_diagonal);
+        self.factorise_with_body_terms(&[]);
+        // Rebuild H = Lᵀ D L from the factor (dense; tests only).
+        let mut l = vec![0.0; n * n];
+        for k in 0..n {
+            l[k * n + k] = 1.0;
+            for t in self.row_start[k]..self.row_start[k + 1] {
+                l[k * n + self.ancestors[t]] = self.factor_rows[t];
+            }
+        }
+        let d = &self.factor_diagonal;
         let mut h = vec![0.0; n * n];
         for r in 0..n {
             for c in 0..n {
@@ -382,71 +481,34 @@ impl TreeDynamics {
         h
     }
 
-    /// Solves M̃·x = b in place with the factor of [`Self::factorise_mass_matrix`].
+    /// Solves M̃·x = b in place (or with the contact terms) with the factor of
+    /// [`Self::factorise_with_body_terms`].
     pub fn solve(&self, x: &mut [f64]) {
         let n = self.ndofs;
-        let h = &self.factor;
         for i in (0..n).rev() {
-            let mut j = self.dof_parent[i];
-            while j != NONE {
-                x[j] -= h[i * n + j] * x[i];
-                j = self.dof_parent[j];
+            let xi = x[i];
+            let rows = self.row_start[i]..self.row_start[i + 1];
+            for (&l, &j) in self.factor_rows[rows.clone()]
+                .iter()
+                .zip(&self.ancestors[rows])
+            {
+                x[j] -= l * xi;
             }
         }
-        for (i, xi) in x.iter_mut().enumerate() {
-            *xi *= self.inverse_diagonal[i];
+        for (xi, d) in x.iter_mut().zip(&self.inverse_diagonal) {
+            *xi *= d;
         }
         for i in 0..n {
-            let mut j = self.dof_parent[i];
-            while j != NONE {
-                x[i] -= h[i * n + j] * x[j];
-                j = self.dof_parent[j];
+            let rows = self.row_start[i]..self.row_start[i + 1];
+            let mut sum = 0.0;
+            for (&l, &j) in self.factor_rows[rows.clone()]
+                .iter()
+                .zip(&self.ancestors[rows])
+            {
+                sum += l * x[j];
             }
+            x[i] -= sum;
         }
-    }
-
-    /// Writes into `y[k]` (one spatial row per DoF) the half-solve Y = L⁻ᵀ·Ĵᵀ of link `id`'s
-    /// spatial Jacobian Ĵ (row k of Y is a 6-vector: the k-th entry for each unit wrench). Only the
-    /// link's path to the root is written, so that Ĵ_a·M̃⁻¹·Ĵ_bᵀ = Y_aᵀ·D⁻¹·Y_b over the common
-    /// path ([`Self::inverse_mass_block`]).
-    pub fn half_solve_jacobian(&self, id: usize, y: &mut [Vector6<f64>]) {
-        let n = self.ndofs;
-        let h = &self.factor;
-        let path = &self.link_path[id];
-        for &k in path {
-            y[k] = self.columns[k];
-        }
-        for &i in path {
-            let yi = y[i];
-            let mut j = self.dof_parent[i];
-            while j != NONE {
-                y[j] -= yi * h[i * n + j];
-                j = self.dof_parent[j];
-            }
-        }
-    }
-
-    /// Λ_ab = Ĵ_a·M̃⁻¹·Ĵ_bᵀ (6 × 6) from the half-solves of links `a` and `b`
-    /// ([`Self::half_solve_jacobian`]): the coupling of a wrench on `b` to `a`'s acceleration.
-    pub fn inverse_mass_block(
-        &self,
-        a: usize,
-        ya: &[Vector6<f64>],
-        b: usize,
-        yb: &[Vector6<f64>],
-    ) -> Matrix6<f64> {
-        // Paths run deepest first, so the common ancestors are a common tail.
-        let (pa, pb) = (&self.link_path[a], &self.link_path[b]);
-        let (mut i, mut j) = (pa.len(), pb.len());
-        while i > 0 && j > 0 && pa[i - 1] == pb[j - 1] {
-            i -= 1;
-            j -= 1;
-        }
-        let mut block = Matrix6::zeros();
-        for &k in &pa[i..] {
-            block += ya[k] * (yb[k] * self.inverse_diagonal[k]).transpose();
-        }
-        block
     }
 
     /// Recursive Newton–Euler: writes into `tau` the generalised force C(q, q̇)·q̇ + g(q) − Jᵀ·w

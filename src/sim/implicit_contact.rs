@@ -2,24 +2,26 @@
 //! Hunt–Crossley normal force and the Hollars friction of every penetrating pair are solved in the
 //! same step as the skeleton's velocities, in the manner of Drake's TAMSI solver.
 //!
-//! With u = J·v⁺ the pairs' end-of-step point velocities and u* = J·v* their velocities under
-//! every other force of the step (the step's own free velocity, not the last step's), each pair's
-//! force is linearised about u*:
+//! With v the step's start velocity, u⁰ = J·v the pairs' point velocities there and u = J·v⁺ at
+//! the step's end, each pair's force is linearised, f = f⁰ + G·(u − u⁰), and the step
+//! M̃·(v⁺ − v) = dt·(τ + Jᵀ·f) becomes
 //!
-//! f = f* + G·(u − u*),  u = u* + dt·W·f,  W = J·M̃⁻¹·Jᵀ,
+//! (M̃ − dt·Jᵀ·G·J)·(v⁺ − v) = dt·(τ + Jᵀ·f⁰),
 //!
-//! so (I − dt·G·W)·f = f*, solved here in the spatial velocities V_b of the contact bodies (six
-//! unknowns a body instead of three a pair): with u_i = P(p_i)·V_b, the wrench on body c is
-//! w_c = w⁰_c + K_c·V_c (K_c = Σ P_iᵀ·G_i·P_i), and (I − dt·Λ·K)·V = V* + dt·Λ·w⁰. G holds the normal damping −1.5·c·k·d^{3/2} (the Hunt–Crossley force
-//! is linear in the normal velocity, so this part is exact; the depth is the step's start, as for
-//! every position force of semi-implicit Euler) and the friction as a damper of its secant slope
-//! F_n·μ(s)/s acting on the end-of-step slip. The system is solved, the secant
-//! slopes and normal forces refreshed from the solution and solved again; a pair whose solved
-//! normal force would pull is released and the system solved once more.
+//! τ being every other generalised force of the step (joints, muscles, gravity, bias). The normal
+//! part of G is the Hunt–Crossley damping −1.5·c·k·d^{3/2}: that force is linear in the normal
+//! velocity, so this part is exact (the depth is the step's start, as for every position force of
+//! semi-implicit Euler). The friction is solved in two passes: first as a damper of its secant
+//! slope F_n·μ(s)/s at the start slip and normal force, then by one Newton step of the Hollars law
+//! about the first pass's slip and normal force (a falling μ′ is taken as 0). G is symmetric and
+//! negative semi-definite, so the stiffened matrix stays symmetric positive definite. A pair
+//! whose solved normal force would pull is released and the system solved once more.
 //!
-//! W is formed per contact body: with M̃ = Lᵀ·D·L, Λ_ab = Ĵ_a·M̃⁻¹·Ĵ_bᵀ = Y_aᵀ·D⁻¹·Y_b from the
-//! half-solves Y_b = L⁻ᵀ·Ĵ_bᵀ (each touching only the body's path to the root; Ĵ_b the body's
-//! spatial Jacobian). All buffers are sized once.
+//! Jᵀ·G·J is gathered per contact body: with u_i = P(p_i)·V_b, it is Σ_b Ĵ_bᵀ·K_b·Ĵ_b with
+//! K_b = Σ P_iᵀ·G_i·P_i (6 × 6) and Ĵ_b the body's spatial Jacobian. Every DoF on one body's path
+//! to the root is an ancestor of every other, so the term keeps the tree's sparsity and the
+//! stiffened matrix is factorised as M̃ is, in O(tree) work
+//! ([`TreeDynamics::factorise_with_body_terms`]). All buffers are sized once.
 
 use super::dynamics::{TreeDynamics, point_velocity, point_wrench};
 use crate::contact::{PairProperties, friction_coefficient};
@@ -52,27 +54,26 @@ pub struct ImplicitContact {
     /// Distinct contact links of this step and, per pair, its index among them.
     links: Vec<usize>,
     pair_body: Vec<usize>,
-    /// Half-solves Y_b = L⁻ᵀ·Ĵ_bᵀ, ndofs spatial rows per contact body.
-    half_solves: Vec<Vector6<f64>>,
-    /// Λ_ab blocks, `links.len()²`.
-    lambda: Vec<Matrix6<f64>>,
-    /// Free spatial velocity V* of each contact body, and the solved V.
-    free_body_velocity: Vec<Vector6<f64>>,
+    /// Start spatial velocity V⁰ of each contact body, and the solved V.
+    start_body_velocity: Vec<Vector6<f64>>,
     body_velocity: Vec<Vector6<f64>>,
-    /// Free point velocities u* and, per pair, the linearisation (f*, G).
-    free_velocity: Vec<Vector3<f64>>,
+    /// Start point velocities u⁰ and, per pair, the linearisation (f⁰, G).
+    start_velocity: Vec<Vector3<f64>>,
     linear_force: Vec<Vector3<f64>>,
     slope: Vec<Matrix3<f64>>,
     released: Vec<bool>,
-    /// K_c = Σ P_iᵀ·G_i·P_i and w⁰_c = Σ P_iᵀ·(f*_i − G_i·u*_i) per contact body.
-    body_stiffness: Vec<Matrix6<f64>>,
-    body_base_wrench: Vec<Vector6<f64>>,
-    /// The dense system A·x = b (6·bodies square, row-major).
-    a: Vec<f64>,
-    b: Vec<f64>,
-    /// The contacts' generalised force, then M̃⁻¹ of it.
-    generalised: Vec<f64>,
+    /// −dt·K_b per contact body: the term the stiffened matrix adds in the body's velocity.
+    body_terms: Vec<(usize, Matrix6<f64>)>,
+    /// The start generalised velocity v, the other generalised forces τ, and τ + Jᵀ·f⁰ solved
+    /// through the stiffened matrix.
+    start_generalised: Vec<f64>,
+    force: Vec<f64>,
+    impulse: Vec<f64>,
 }
+
+/// Largest friction error, as a fraction of the pair's normal force, that ends the contact solve
+/// after its secant pass.
+const FRICTION_TOLERANCE: f64 = 1e-3;
 
 /// μ(s)/s of the Hollars law (1/(m/s)), finite at s = 0: the friction's secant damping per
 /// newton of normal force.
@@ -83,6 +84,20 @@ fn friction_secant(props: &PairProperties, slip: f64, v_t: f64) -> f64 {
         (props.dynamic_friction + 2.0 * (props.static_friction - props.dynamic_friction)) / v_t
             + props.viscous_friction
     }
+}
+
+/// dμ/ds of the Hollars law (1/(m/s)) at slip speed `slip` > 0.
+fn friction_slope(p: &PairProperties, slip: f64, v_t: f64) -> f64 {
+    let x = slip / v_t;
+    let delta = p.static_friction - p.dynamic_friction;
+    let bell = 1.0 + x * x;
+    let falling = -4.0 * delta * x / (bell * bell) / v_t;
+    p.viscous_friction
+        + if x < 1.0 {
+            (p.dynamic_friction + 2.0 * delta / bell) / v_t + x * falling
+        } else {
+            falling
+        }
 }
 
 /// `P(p)` as a 3 × 6 matrix: the velocity of point `p` for a spatial velocity `[ω; v_O]`.
@@ -104,37 +119,39 @@ fn point_map(p: &Vector3<f64>) -> rapier3d_f64::na::Matrix3x6<f64> {
 impl ImplicitContact {
     /// Buffers for up to `max_pairs` pairs on up to `max_bodies` bodies of an `ndofs` tree.
     pub fn new(max_pairs: usize, max_bodies: usize, ndofs: usize) -> Self {
-        let size = 6 * max_bodies;
         Self {
             pairs: Vec::with_capacity(max_pairs),
             forces: Vec::with_capacity(max_pairs),
             links: Vec::with_capacity(max_bodies),
             pair_body: Vec::with_capacity(max_pairs),
-            half_solves: vec![Vector6::zeros(); max_bodies * ndofs],
-            lambda: vec![Matrix6::zeros(); max_bodies * max_bodies],
-            free_body_velocity: Vec::with_capacity(max_bodies),
+            start_body_velocity: Vec::with_capacity(max_bodies),
             body_velocity: Vec::with_capacity(max_bodies),
-            free_velocity: Vec::with_capacity(max_pairs),
+            start_velocity: Vec::with_capacity(max_pairs),
             linear_force: Vec::with_capacity(max_pairs),
             slope: Vec::with_capacity(max_pairs),
             released: Vec::with_capacity(max_pairs),
-            body_stiffness: vec![Matrix6::zeros(); max_bodies],
-            body_base_wrench: vec![Vector6::zeros(); max_bodies],
-            a: vec![0.0; size * size],
-            b: vec![0.0; size],
-            generalised: vec![0.0; ndofs],
+            body_terms: Vec::with_capacity(max_bodies),
+            start_generalised: vec![0.0; ndofs],
+            impulse: vec![0.0; ndofs],
+            force: vec![0.0; ndofs],
         }
     }
 
-    /// Solves this step's pair forces into `self.forces` and adds dt·M̃⁻¹·Jᵀ·f to `velocity`,
-    /// the free generalised velocity v* (the tree's factor must be of this step's M̃).
-    pub fn solve(&mut self, tree: &TreeDynamics, dt: f64, v_t: f64, velocity: &mut [f64]) {
-        let n = tree.ndofs();
+    /// Solves the step with this step's pairs: `velocity` goes from the start velocity v to v⁺
+    /// under the generalised force `force` (τ, N or Nm per DoF: everything but the contacts) and
+    /// the pair forces, which are left in `self.forces`. The tree's M̃ must be formed
+    /// ([`TreeDynamics::form_mass_matrix`]); its factor is left of the stiffened matrix.
+    pub fn solve(
+        &mut self,
+        tree: &mut TreeDynamics,
+        dt: f64,
+        v_t: f64,
+        force: &[f64],
+        velocity: &mut [f64],
+    ) {
         let m = self.pairs.len();
         self.forces.clear();
-        if m == 0 {
-            return;
-        }
+        self.force.copy_from_slice(force);
         self.links.clear();
         self.pair_body.clear();
         for pair in &self.pairs {
@@ -147,41 +164,27 @@ impl ImplicitContact {
             };
             self.pair_body.push(b);
         }
-        let nb = self.links.len();
-        // Λ_ab = Ĵ_a·M̃⁻¹·Ĵ_bᵀ = Y_aᵀ·D⁻¹·Y_b from the half-solves Y_b = L⁻ᵀ·Ĵ_bᵀ.
-        for (b, &link) in self.links.iter().enumerate() {
-            tree.half_solve_jacobian(link, &mut self.half_solves[b * n..(b + 1) * n]);
-        }
-        for (a, &link_a) in self.links.iter().enumerate() {
-            for (b, &link_b) in self.links.iter().enumerate().skip(a) {
-                let block = tree.inverse_mass_block(
-                    link_a,
-                    &self.half_solves[a * n..(a + 1) * n],
-                    link_b,
-                    &self.half_solves[b * n..(b + 1) * n],
-                );
-                self.lambda[a * nb + b] = block;
-                self.lambda[b * nb + a] = block.transpose();
-            }
-        }
-        self.free_body_velocity.clear();
+        self.start_body_velocity.clear();
         for &link in &self.links {
-            self.free_body_velocity
+            self.start_body_velocity
                 .push(tree.link_velocity_of(link, velocity));
         }
-        self.free_velocity.clear();
+        self.start_velocity.clear();
         for (i, pair) in self.pairs.iter().enumerate() {
-            let v = &self.free_body_velocity[self.pair_body[i]];
-            self.free_velocity.push(point_velocity(v, &pair.point));
+            let v = &self.start_body_velocity[self.pair_body[i]];
+            self.start_velocity.push(point_velocity(v, &pair.point));
         }
+        self.start_generalised.copy_from_slice(velocity);
         self.released.clear();
         self.released.resize(m, false);
-        // First pass: the friction's secant at the free slip and normal force; second: at the
-        // solved ones.
+        // First pass: the friction's secant at the start slip and normal force; second: Newton
+        // about the solved ones.
         self.linearise(v_t, false);
-        self.solve_system(dt);
-        self.linearise(v_t, true);
-        self.solve_system(dt);
+        self.solve_system(tree, dt, velocity);
+        if !self.friction_converged(v_t) {
+            self.linearise(v_t, true);
+            self.solve_system(tree, dt, velocity);
+        }
         // Release every pair that would pull, and solve again, until none does (each round
         // releases at least one pair, so at most m rounds).
         loop {
@@ -196,23 +199,32 @@ impl ImplicitContact {
                 break;
             }
             self.linearise(v_t, true);
-            self.solve_system(dt);
-        }
-        // v⁺ = v* + dt·M̃⁻¹·Σ Jᵀ·f.
-        let impulse = &mut self.generalised[..n];
-        impulse.fill(0.0);
-        for (pair, f) in self.pairs.iter().zip(&self.forces) {
-            tree.add_wrench(pair.link, &point_wrench(&pair.point, f), impulse);
-        }
-        tree.solve(impulse);
-        for (v, x) in velocity.iter_mut().zip(impulse.iter()) {
-            *v += dt * x;
+            self.solve_system(tree, dt, velocity);
         }
     }
 
-    /// Sets each pair's linearisation (f*, G) about its free velocity. The friction's secant slope
-    /// F_n·μ(s)/s is taken, with `refine`, at the last solve's slip and normal force, else at the
-    /// free velocity's.
+    /// Whether every pair's solved friction is the Hollars law's at its solved slip and normal
+    /// force to within [`FRICTION_TOLERANCE`] of that force, so that a Newton pass would not
+    /// change the step.
+    fn friction_converged(&self, v_t: f64) -> bool {
+        self.pairs.iter().enumerate().all(|(i, pair)| {
+            if self.released[i] {
+                return true;
+            }
+            let n = pair.normal;
+            let load = self.forces[i].dot(&n).max(0.0);
+            let u = point_velocity(&self.body_velocity[self.pair_body[i]], &pair.point);
+            let slip_velocity = u - n * u.dot(&n);
+            let law =
+                -slip_velocity * (load * friction_secant(&pair.props, slip_velocity.norm(), v_t));
+            let solved = self.forces[i] - n * self.forces[i].dot(&n);
+            (solved - law).norm() <= FRICTION_TOLERANCE * load
+        })
+    }
+
+    /// Sets each pair's linearisation (f⁰, G) about its start velocity u⁰. The friction is, without
+    /// `refine`, the secant damper F_n·μ(s)/s at the start slip and normal force; with `refine`,
+    /// the Hollars law's tangent at the last solve's slip and normal force.
     fn linearise(&mut self, v_t: f64, refine: bool) {
         self.linear_force.clear();
         self.slope.clear();
@@ -224,7 +236,7 @@ impl ImplicitContact {
                 self.slope.push(Matrix3::zeros());
                 continue;
             }
-            let u = self.free_velocity[i];
+            let u = self.start_velocity[i];
             let un = u.dot(&n);
             let k = 4.0 / 3.0 * pair.radius.sqrt() * pair.props.stiffness;
             let d = pair.depth;
@@ -247,99 +259,68 @@ impl ImplicitContact {
             } else {
                 (u, f_n)
             };
-            let slip = (end - n * end.dot(&n)).norm();
-            let damping = load * friction_secant(&pair.props, slip, v_t);
             let tangential = Matrix3::identity() - n * n.transpose();
-            self.linear_force.push(n * f_n - tangential * u * damping);
-            self.slope
-                .push(n * n.transpose() * normal_slope - tangential * damping);
+            let slip_velocity = tangential * end;
+            let slip = slip_velocity.norm();
+            let secant = load * friction_secant(&pair.props, slip, v_t);
+            if refine && slip > 1e-9 * v_t {
+                // Newton on the Hollars law about the solved slip: f_t = −F_n·μ(s)·ŝ, whose
+                // slope is −F_n·(μ'(s)·ŝŝᵀ + μ(s)/s·(T − ŝŝᵀ)); a falling μ' is taken as 0 so
+                // that the stiffened matrix stays positive definite.
+                let direction = slip_velocity / slip;
+                let along = direction * direction.transpose();
+                let rising = load * friction_slope(&pair.props, slip, v_t).max(0.0);
+                let friction_slope_matrix = -(along * rising + (tangential - along) * secant);
+                let at_end = -slip_velocity * secant;
+                self.linear_force
+                    .push(n * f_n + at_end + friction_slope_matrix * (u - end));
+                self.slope
+                    .push(n * n.transpose() * normal_slope + friction_slope_matrix);
+            } else {
+                self.linear_force.push(n * f_n - tangential * u * secant);
+                self.slope
+                    .push(n * n.transpose() * normal_slope - tangential * secant);
+            }
         }
     }
 
-    /// Solves (I − dt·Λ·K)·V = V* + dt·Λ·w⁰ for the contact bodies' velocities by Gaussian
-    /// elimination with partial pivoting, then the pair forces f = f* + G·(P·V − u*).
-    fn solve_system(&mut self, dt: f64) {
-        let nb = self.links.len();
-        let size = 6 * nb;
-        let (stiffness, base) = (&mut self.body_stiffness, &mut self.body_base_wrench);
-        stiffness[..nb].fill(Matrix6::zeros());
-        base[..nb].fill(Vector6::zeros());
+    /// Solves (M̃ − dt·Jᵀ·G·J)·(v⁺ − v) = dt·(τ + Jᵀ·f⁰) into `velocity`, then the pair forces
+    /// f = f⁰ + G·(P·V − u⁰) at the solved body velocities V.
+    fn solve_system(&mut self, tree: &mut TreeDynamics, dt: f64, velocity: &mut [f64]) {
+        self.body_terms.clear();
+        for &link in &self.links {
+            self.body_terms.push((link, Matrix6::zeros()));
+        }
+        let impulse = &mut self.impulse;
+        impulse.copy_from_slice(&self.force);
         for (i, pair) in self.pairs.iter().enumerate() {
-            let b = self.pair_body[i];
             let p = point_map(&pair.point);
-            let g = &self.slope[i];
-            stiffness[b] += p.transpose() * g * p;
-            base[b] += p.transpose() * (self.linear_force[i] - g * self.free_velocity[i]);
+            self.body_terms[self.pair_body[i]].1 -= p.transpose() * (self.slope[i] * dt) * p;
+            tree.add_wrench(
+                pair.link,
+                &point_wrench(&pair.point, &self.linear_force[i]),
+                impulse,
+            );
         }
-        let a = &mut self.a[..size * size];
-        let rhs = &mut self.b[..size];
-        for r in 0..nb {
-            let mut right = self.free_body_velocity[r];
-            for c in 0..nb {
-                let lambda = &self.lambda[r * nb + c];
-                right += lambda * base[c] * dt;
-                let mut block = -(lambda * stiffness[c]) * dt;
-                if r == c {
-                    block += Matrix6::identity();
-                }
-                for i in 0..6 {
-                    for j in 0..6 {
-                        a[(6 * r + i) * size + 6 * c + j] = block[(i, j)];
-                    }
-                }
-            }
-            rhs[6 * r..6 * r + 6].copy_from_slice(right.as_slice());
+        tree.factorise_with_body_terms(&self.body_terms);
+        tree.solve(impulse);
+        for ((v, start), x) in velocity
+            .iter_mut()
+            .zip(&self.start_generalised)
+            .zip(impulse.iter())
+        {
+            *v = start + dt * x;
         }
-        gaussian_elimination(a, rhs, size);
         self.body_velocity.clear();
-        for b in 0..nb {
+        for &link in &self.links {
             self.body_velocity
-                .push(Vector6::from_column_slice(&rhs[6 * b..6 * b + 6]));
+                .push(tree.link_velocity_of(link, velocity));
         }
         self.forces.clear();
         for (i, pair) in self.pairs.iter().enumerate() {
             let u = point_velocity(&self.body_velocity[self.pair_body[i]], &pair.point);
             self.forces
-                .push(self.linear_force[i] + self.slope[i] * (u - self.free_velocity[i]));
+                .push(self.linear_force[i] + self.slope[i] * (u - self.start_velocity[i]));
         }
-    }
-}
-
-/// Solves a·x = rhs in place (`a` row-major `size` × `size`; x into `rhs`) by Gaussian elimination
-/// with partial pivoting.
-fn gaussian_elimination(a: &mut [f64], rhs: &mut [f64], size: usize) {
-    for col in 0..size {
-        let pivot = (col..size)
-            .max_by(|&x, &y| a[x * size + col].abs().total_cmp(&a[y * size + col].abs()))
-            .unwrap_or(col);
-        if pivot != col {
-            let (upper, lower) = a.split_at_mut(pivot * size);
-            upper[col * size..(col + 1) * size].swap_with_slice(&mut lower[..size]);
-            rhs.swap(col, pivot);
-        }
-        let (upper, lower) = a.split_at_mut((col + 1) * size);
-        let pivot_row = &upper[col * size + col..(col + 1) * size];
-        let diagonal = pivot_row[0];
-        let (rhs_upper, rhs_lower) = rhs.split_at_mut(col + 1);
-        let pivot_rhs = rhs_upper[col];
-        for (row, r) in lower.chunks_exact_mut(size).zip(rhs_lower.iter_mut()) {
-            let row = &mut row[col..];
-            let factor = row[0] / diagonal;
-            if factor != 0.0 {
-                for (x, p) in row.iter_mut().zip(pivot_row) {
-                    *x -= factor * p;
-                }
-                *r -= factor * pivot_rhs;
-            }
-        }
-    }
-    for row in (0..size).rev() {
-        let coefficients = &a[row * size..(row + 1) * size];
-        let tail: f64 = coefficients[row + 1..]
-            .iter()
-            .zip(&rhs[row + 1..])
-            .map(|(c, x)| c * x)
-            .sum();
-        rhs[row] = (rhs[row] - tail) / coefficients[row];
     }
 }

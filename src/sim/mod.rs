@@ -175,10 +175,10 @@ pub const STEP_PARTS: [&str; 10] = [
     "muscles",
     "contact detection",
     "joint torques",
-    "mass matrix (CRBA + LTDL)",
-    "bias forces and free velocity (RNEA + solve)",
-    "implicit contact solve",
-    "kinematics (rapier forward kinematics, motion subspaces)",
+    "mass matrix (CRBA)",
+    "bias forces (RNEA; with no contact, the LTDL solve)",
+    "implicit contact solve (stiffened LTDL; secant pass, Newton pass if needed)",
+    "kinematics (forward kinematics on rapier's joint transforms, motion subspaces)",
     "rapier pipeline step",
     "state read-out",
 ];
@@ -481,8 +481,8 @@ impl Simulation {
         let s = &mut self.state;
         match self.crba.as_deref() {
             Some(crba) => {
-                self.world.read_poses(&mut s.body_poses);
                 for (b, &link) in self.world.links.iter().enumerate() {
+                    s.body_poses[b] = crba.tree.link_pose(link);
                     (s.body_angvel[b], s.body_linvel[b]) = crba.tree.link_twist(link);
                 }
             }
@@ -796,25 +796,32 @@ impl Simulation {
             &mut crba.extra_diagonal,
             &mut crba.force,
         );
-        crba.tree.factorise_mass_matrix(&crba.extra_diagonal);
+        crba.tree.form_mass_matrix(&crba.extra_diagonal);
         mark(&mut self.profile, 4);
         crba.tree
             .bias_forces(&gravity, &crba.wrenches, &mut crba.bias);
         for (f, b) in crba.force.iter_mut().zip(&crba.bias) {
             *f -= b;
         }
-        crba.tree.solve(&mut crba.force);
-        for (v, a) in crba.velocity.iter_mut().zip(&crba.force) {
-            *v += dt * a;
-        }
-        mark(&mut self.profile, 5);
-        if let Some(solver) = crba.contact.as_mut() {
-            solver.solve(
-                &crba.tree,
-                dt,
-                self.model.friction_transition_velocity,
-                &mut crba.velocity,
-            );
+        match crba.contact.as_mut() {
+            Some(solver) if !solver.pairs.is_empty() => {
+                mark(&mut self.profile, 5);
+                solver.solve(
+                    &mut crba.tree,
+                    dt,
+                    self.model.friction_transition_velocity,
+                    &crba.force,
+                    &mut crba.velocity,
+                );
+            }
+            _ => {
+                crba.tree.factorise_with_body_terms(&[]);
+                crba.tree.solve(&mut crba.force);
+                for (v, a) in crba.velocity.iter_mut().zip(&crba.force) {
+                    *v += dt * a;
+                }
+                mark(&mut self.profile, 5);
+            }
         }
         mark(&mut self.profile, 6);
         multibody
@@ -824,7 +831,6 @@ impl Simulation {
             *d = dt * v;
         }
         multibody.apply_displacements(&crba.displacement);
-        multibody.forward_kinematics(&world.bodies, false);
         crba.tree.update_kinematics(multibody, &crba.velocity);
         mark(&mut self.profile, 7);
     }
