@@ -205,7 +205,7 @@ pub fn evaluations(
         Some(count),
         1,
     );
-    let xs = es.ask();
+    let xs = es.ask().to_vec();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()

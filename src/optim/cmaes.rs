@@ -174,12 +174,32 @@ pub struct CmaEs {
     pub eigen_evaluations: u64,
     /// Random generator.
     pub rng: Xoshiro256PlusPlus,
-    /// Unreflected steps y = (x − m)/σ of the last `ask`, awaiting `tell`.
-    pending: Vec<DVector<f64>>,
-    /// The standard-normal draws z of those steps (y = B·(D∘z)), so that C^{-1/2}·y = B·z and
-    /// ‖C^{-1/2}·y‖ = ‖z‖ cost no solve; empty in a state saved by an older version.
-    #[serde(default)]
-    pending_z: Vec<DVector<f64>>,
+    /// The last `ask`'s candidates, their unreflected steps y = (x − m)/σ and their
+    /// standard-normal draws z (y = B·(D∘z), so that C^{-1/2}·y = B·z and ‖C^{-1/2}·y‖ = ‖z‖
+    /// cost no solve), and how many of them await `tell` (0 once told). Buffers reused from
+    /// generation to generation; a saved state is between generations and holds none of them.
+    #[serde(skip)]
+    candidates: Vec<Vec<f64>>,
+    #[serde(skip)]
+    steps: Vec<DVector<f64>>,
+    #[serde(skip)]
+    draws: Vec<DVector<f64>>,
+    #[serde(skip)]
+    asked: usize,
+    /// Scratch of `tell`: the ranking and the weighted steps and draws.
+    #[serde(skip)]
+    order: Vec<usize>,
+    #[serde(skip)]
+    weighted_step: DVector<f64>,
+    #[serde(skip)]
+    weighted_draw: DVector<f64>,
+    #[serde(skip)]
+    whitened: DVector<f64>,
+    /// Scratch of the covariance update: (λ + 1) × n factors of its rank-(λ + 1) term.
+    #[serde(skip)]
+    update_left: DMatrix<f64>,
+    #[serde(skip)]
+    update_right: DMatrix<f64>,
 }
 
 /// Why a [`CmaEs::tell`] was refused.
@@ -199,13 +219,6 @@ pub enum TellError {
         /// Candidate index.
         index: usize,
     },
-}
-
-/// C^{-1/2}·v = B·(D⁻¹∘(Bᵀ·v)) for C = B·D²·Bᵀ.
-fn whiten(b: &DMatrix<f64>, d: &DVector<f64>, v: &DVector<f64>) -> DVector<f64> {
-    let mut t = b.tr_mul(v);
-    t.component_div_assign(d);
-    b * t
 }
 
 fn reflect(x: f64, lo: f64, hi: f64) -> f64 {
@@ -262,8 +275,16 @@ impl CmaEs {
             evaluations: 0,
             eigen_evaluations: 0,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
-            pending: Vec::new(),
-            pending_z: Vec::new(),
+            candidates: Vec::new(),
+            steps: Vec::new(),
+            draws: Vec::new(),
+            asked: 0,
+            order: Vec::new(),
+            weighted_step: DVector::zeros(0),
+            weighted_draw: DVector::zeros(0),
+            whitened: DVector::zeros(0),
+            update_left: DMatrix::zeros(0, 0),
+            update_right: DMatrix::zeros(0, 0),
         }
     }
 
@@ -279,21 +300,40 @@ impl CmaEs {
         self.free.len()
     }
 
+    /// Sizes the reused buffers of `ask` and `tell` (only the first generation after a start or
+    /// a resume allocates).
+    fn size_buffers(&mut self) {
+        let (n, lambda, full) = (self.dim(), self.strategy.lambda, self.mean.len());
+        if self.steps.len() != lambda || self.weighted_step.len() != n {
+            self.candidates = vec![vec![0.0; full]; lambda];
+            self.steps = vec![DVector::zeros(n); lambda];
+            self.draws = vec![DVector::zeros(n); lambda];
+            self.order = Vec::with_capacity(lambda);
+            self.weighted_step = DVector::zeros(n);
+            self.weighted_draw = DVector::zeros(n);
+            self.whitened = DVector::zeros(n);
+            self.update_left = DMatrix::zeros(lambda + 1, n);
+            self.update_right = DMatrix::zeros(lambda + 1, n);
+        }
+    }
+
     /// Samples λ candidates, reflected into the bounds: y = B·(D∘z), z standard normal (n² per
-    /// candidate; B and D change only at the lazy eigendecomposition).
-    pub fn ask(&mut self) -> Vec<Vec<f64>> {
-        let n = self.dim();
-        self.pending.clear();
-        self.pending_z.clear();
-        let mut out = Vec::with_capacity(self.strategy.lambda);
-        for _ in 0..self.strategy.lambda {
-            let z = DVector::from_iterator(
-                n,
-                (0..n).map(|_| self.rng.sample::<f64, _>(StandardNormal)),
-            );
-            let y = &self.b * z.component_mul(&self.d);
-            self.pending_z.push(z);
-            let mut x: Vec<f64> = self.mean.iter().copied().collect();
+    /// candidate; B and D change only at the lazy eigendecomposition). Allocates nothing after
+    /// the first generation.
+    pub fn ask(&mut self) -> &[Vec<f64>] {
+        self.size_buffers();
+        for j in 0..self.strategy.lambda {
+            let z = &mut self.draws[j];
+            for v in z.iter_mut() {
+                *v = self.rng.sample::<f64, _>(StandardNormal);
+            }
+            // D∘z, kept in the weighted-draw scratch until `tell` needs it.
+            self.weighted_draw.copy_from(z);
+            self.weighted_draw.component_mul_assign(&self.d);
+            let y = &mut self.steps[j];
+            y.gemv(1.0, &self.b, &self.weighted_draw, 0.0);
+            let x = &mut self.candidates[j];
+            x.copy_from_slice(self.mean.as_slice());
             for (k, &i) in self.free.iter().enumerate() {
                 x[i] = reflect(
                     self.mean[i] + self.sigma * y[k],
@@ -301,19 +341,23 @@ impl CmaEs {
                     self.upper[i],
                 );
             }
-            self.pending.push(y);
-            out.push(x);
         }
-        out
+        self.asked = self.strategy.lambda;
+        &self.candidates
+    }
+
+    /// The last `ask`'s candidates (also after its `tell`; empty before the first `ask`).
+    pub fn candidates(&self) -> &[Vec<f64>] {
+        &self.candidates
     }
 
     /// Updates the distribution from the scores (lower is better) of the last `ask`. Every
-    /// product is a matrix–vector or rank-one update (n² each); C^{-1/2}·v is B·(D⁻¹∘(Bᵀ·v)).
+    /// product is a matrix–vector or rank-one update (n² each); C^{-1/2}·y is B·z from the kept
+    /// draws. Allocates nothing except in the lazy eigendecomposition.
     pub fn tell(&mut self, scores: &[f64]) -> Result<(), TellError> {
-        let s = self.strategy.clone();
-        if scores.len() != self.pending.len() {
+        if scores.len() != self.asked {
             return Err(TellError::Count {
-                asked: self.pending.len(),
+                asked: self.asked,
                 told: scores.len(),
             });
         }
@@ -322,71 +366,81 @@ impl CmaEs {
         }
         let n = self.dim();
         let nf = n as f64;
-        let mut order: Vec<usize> = (0..scores.len()).collect();
-        order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
+        let s = &self.strategy;
+        self.order.clear();
+        self.order.extend(0..scores.len());
+        self.order
+            .sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
         // B and D are those of the `ask` (the eigendecomposition waits for the end of `tell`), so
         // C^{-1/2}·y = B·z for each step.
-        let have_z = self.pending_z.len() == self.pending.len();
-        let mut y_w = DVector::zeros(n);
-        let mut z_w = DVector::zeros(n);
-        for (k, &i) in order.iter().take(s.mu).enumerate() {
-            y_w.axpy(s.weights[k], &self.pending[i], 1.0);
-            if have_z {
-                z_w.axpy(s.weights[k], &self.pending_z[i], 1.0);
-            }
+        self.weighted_step.fill(0.0);
+        self.weighted_draw.fill(0.0);
+        for (k, &i) in self.order.iter().take(s.mu).enumerate() {
+            self.weighted_step.axpy(s.weights[k], &self.steps[i], 1.0);
+            self.weighted_draw.axpy(s.weights[k], &self.draws[i], 1.0);
         }
         for (k, &i) in self.free.iter().enumerate() {
-            self.mean[i] += self.sigma * y_w[k];
+            self.mean[i] += self.sigma * self.weighted_step[k];
         }
-        let whitened = if have_z {
-            &self.b * z_w
-        } else {
-            whiten(&self.b, &self.d, &y_w)
-        };
+        self.whitened.gemv(1.0, &self.b, &self.weighted_draw, 0.0);
         self.ps *= 1.0 - s.cs;
         self.ps
-            .axpy((s.cs * (2.0 - s.cs) * s.mueff).sqrt(), &whitened, 1.0);
+            .axpy((s.cs * (2.0 - s.cs) * s.mueff).sqrt(), &self.whitened, 1.0);
         let ps_norm = self.ps.norm();
         let g = self.generation as f64 + 1.0;
         let h_sigma = ps_norm / (1.0 - (1.0 - s.cs).powf(2.0 * g)).sqrt()
             < (1.4 + 2.0 / (nf + 1.0)) * s.chi_n;
         let h = if h_sigma { 1.0 } else { 0.0 };
         self.pc *= 1.0 - s.cc;
-        self.pc
-            .axpy(h * (s.cc * (2.0 - s.cc) * s.mueff).sqrt(), &y_w, 1.0);
+        self.pc.axpy(
+            h * (s.cc * (2.0 - s.cc) * s.mueff).sqrt(),
+            &self.weighted_step,
+            1.0,
+        );
         let delta_h = (1.0 - h) * s.cc * (2.0 - s.cc);
         let weight_sum: f64 = s.weights.iter().sum();
-        self.cov *= 1.0 + s.c1 * delta_h - s.c1 - s.cmu * weight_sum;
-        self.cov.ger(s.c1, &self.pc, &self.pc, 1.0);
-        for (k, &i) in order.iter().enumerate() {
-            let y = &self.pending[i];
+        // C ← (1 + c1·δh − c1 − cμ·Σw)·C + c1·pc·pcᵀ + cμ·Σ w_k·y_k·y_kᵀ as one product
+        // Lᵀ·R (rows of L: c1·pc, cμ·w_k·y_k; rows of R: pc, y_k): a single pass over C.
+        for c in 0..n {
+            self.update_left[(0, c)] = s.c1 * self.pc[c];
+            self.update_right[(0, c)] = self.pc[c];
+        }
+        for (k, &i) in self.order.iter().enumerate() {
+            let y = &self.steps[i];
             let mut w = s.weights[k];
             if w < 0.0 {
-                let norm2 = if have_z {
-                    self.pending_z[i].norm_squared()
-                } else {
-                    whiten(&self.b, &self.d, y).norm_squared()
-                };
-                w *= nf / norm2.max(1e-300);
+                w *= nf / self.draws[i].norm_squared().max(1e-300);
             }
-            if w != 0.0 {
-                self.cov.ger(s.cmu * w, y, y, 1.0);
+            for c in 0..n {
+                self.update_left[(k + 1, c)] = s.cmu * w * y[c];
+                self.update_right[(k + 1, c)] = y[c];
             }
         }
-        if s.covariance == Covariance::Diagonal {
-            self.cov = DMatrix::from_diagonal(&self.cov.diagonal());
+        self.cov.gemm_tr(
+            1.0,
+            &self.update_left,
+            &self.update_right,
+            1.0 + s.c1 * delta_h - s.c1 - s.cmu * weight_sum,
+        );
+        let diagonal = s.covariance == Covariance::Diagonal;
+        if diagonal {
+            for c in 0..n {
+                for r in 0..n {
+                    if r != c {
+                        self.cov[(r, c)] = 0.0;
+                    }
+                }
+            }
         }
-        self.sigma *= ((s.cs / s.damps) * (ps_norm / s.chi_n - 1.0)).exp();
+        let (cs, damps, chi_n, lambda) = (s.cs, s.damps, s.chi_n, s.lambda);
+        let lazy_gap = 0.5 * lambda as f64 / (s.c1 + s.cmu) / nf;
+        self.sigma *= ((cs / damps) * (ps_norm / chi_n - 1.0)).exp();
         self.generation += 1;
         self.evaluations += scores.len() as u64;
-        self.pending.clear();
-        self.pending_z.clear();
+        self.asked = 0;
         // The lazy gap of pycma (`lazy_gap_evals` 0.5): decompose C again once
         // 0.5·λ/((c1 + cμ)·n) evaluations have passed since the last time.
-        if s.covariance == Covariance::Diagonal
-            || (self.evaluations - self.eigen_evaluations) as f64
-                > 0.5 * s.lambda as f64 / (s.c1 + s.cmu) / nf
-        {
+        if diagonal || (self.evaluations - self.eigen_evaluations) as f64 > lazy_gap {
             self.update_eigen();
         }
         Ok(())
@@ -395,7 +449,9 @@ impl CmaEs {
     fn update_eigen(&mut self) {
         self.eigen_evaluations = self.evaluations;
         if self.strategy.covariance == Covariance::Diagonal {
-            self.d = self.cov.diagonal().map(|v| v.max(1e-300).sqrt());
+            for (i, d) in self.d.iter_mut().enumerate() {
+                *d = self.cov[(i, i)].max(1e-300).sqrt();
+            }
             return;
         }
         let sym = (&self.cov + self.cov.transpose()) * 0.5;
@@ -473,12 +529,11 @@ pub fn minimize(
         let patience = 100 + (100.0 * (n as f64).powf(1.5) / lambda as f64) as u64;
         let (mut run_best, mut since_improvement, mut flat) = (f64::INFINITY, 0u64, 0u64);
         loop {
-            let xs = es.ask();
-            let scores: Vec<f64> = xs.iter().map(|x| f(x)).collect();
+            let scores: Vec<f64> = es.ask().iter().map(|x| f(x)).collect();
             es.tell(&scores)
                 .expect("finite scores for the test functions");
             result.evaluations += scores.len() as u64;
-            for (x, &v) in xs.iter().zip(&scores) {
+            for (x, &v) in es.candidates().iter().zip(&scores) {
                 if v < result.best {
                     result.best = v;
                     result.best_x = x.clone();

@@ -338,10 +338,10 @@ fn generation(cp: &mut Checkpoint, ev: &Evaluator, pool: &rayon::ThreadPool, dir
     let active: Vec<usize> = (0..cp.members.len())
         .filter(|&k| cp.members[k].done.is_none())
         .collect();
-    let asked: Vec<(usize, Vec<f64>)> = active
-        .iter()
-        .flat_map(|&k| cp.members[k].es.ask().into_iter().map(move |x| (k, x)))
-        .collect();
+    let mut asked: Vec<(usize, Vec<f64>)> = Vec::new();
+    for &k in &active {
+        asked.extend(cp.members[k].es.ask().iter().map(|x| (k, x.clone())));
+    }
     let cutoffs: Vec<Option<f64>> = (0..cp.members.len())
         .map(|k| {
             s.spec.optimizer.cut_above_median.then(|| {
