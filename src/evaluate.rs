@@ -342,6 +342,8 @@ impl Evaluator {
                 score.simulated_time,
             );
         }
+        // No rise scores worse than a blow-up: the failure score bounds every finite score.
+        score.total = score.total.min(s.spec.objective.failure_score);
         score
     }
 }

@@ -12,7 +12,7 @@ use sts_opt::model::load::{MAX_SUBSTEPS, MAX_TIME_STEP, MIN_TIME_STEP, load_mode
 use sts_opt::model::{JointFormulation, Model};
 use sts_opt::optim::run::{
     Outcome, Reporter, create_run_dir, current_mean, default_run_name, drive, initial_checkpoint,
-    read_checkpoint, read_checkpoint_of,
+    lock_run_dir, read_checkpoint, read_checkpoint_of,
 };
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
 use sts_opt::params::{InitEdit, ParFile, parse_pattern_number, parse_pattern_path};
@@ -62,7 +62,7 @@ enum Command {
         /// Model file, or scenario file.
         model: PathBuf,
         /// Simulated time in s.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, value_parser = duration_seconds)]
         duration: f64,
         /// Constant excitation for every muscle (0.01..1), or a .sto/.csv table with a `time`
         /// column and columns named after muscles (excitation) or actuated DoFs (torque, Nm),
@@ -73,7 +73,7 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Frames written per simulated second.
-        #[arg(long, default_value_t = 100.0)]
+        #[arg(long, default_value_t = 100.0, value_parser = frame_rate)]
         rate: f64,
     },
     /// Optimise a scenario: batches of CMA-ES runs over the reflex gains (and prosthesis
@@ -109,10 +109,10 @@ enum Command {
         /// Run folder.
         run_dir: PathBuf,
         /// New generation limit per member and round (to extend a finished run).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
         generations: Option<u64>,
         /// Worker threads (0: all cores) instead of the run's setting; results do not depend on it.
-        #[arg(long)]
+        #[arg(long, value_parser = thread_count)]
         threads: Option<usize>,
         /// JSON-lines events on stdout.
         #[arg(long)]
@@ -196,11 +196,11 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Frames written per simulated second.
-        #[arg(long, default_value_t = 100.0)]
+        #[arg(long, default_value_t = 100.0, value_parser = frame_rate)]
         rate: f64,
         /// Integration time step (s) instead of the model's, on every model scored: a result
         /// that holds only at its own step is a numerical artefact (try half the step).
-        #[arg(long)]
+        #[arg(long, value_parser = time_step)]
         time_step: Option<f64>,
         /// Overrides of scenario settings, as for `run`: the same parameters under other
         /// conditions (`objective.duration=7`; `model=models/x.ron`, relative to the scenario).
@@ -226,7 +226,7 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "0.0003,0.001,0.003,0.01")]
         spread: Vec<f64>,
         /// Samples per spread.
-        #[arg(long, default_value_t = 16)]
+        #[arg(long, default_value_t = 16, value_parser = count_up_to_10_000)]
         samples: usize,
         /// Seed of the deviations (sample k of every spread perturbs in the same directions). A
         /// result searched under `also_scored_randomly` with seed n is checked out of sample
@@ -263,7 +263,7 @@ enum Command {
         baseline: Option<PathBuf>,
         /// Continue the motion to this time (s) for the balance section (default: twice the
         /// scenario's horizon; 0: no balance section).
-        #[arg(long)]
+        #[arg(long, value_parser = duration_seconds)]
         until: Option<f64>,
         /// Overrides of scenario settings, as for `eval`.
         overrides: Vec<String>,
@@ -327,13 +327,13 @@ enum Command {
         #[arg(long)]
         function: String,
         /// Dimension n.
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = count_up_to_10_000)]
         dim: usize,
         /// Number of independent runs (seeds 1..=K).
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=10_000))]
         seeds: u64,
         /// Evaluation budget per run.
-        #[arg(long, default_value_t = 200_000)]
+        #[arg(long, default_value_t = 200_000, value_parser = clap::value_parser!(u64).range(1..=1_000_000_000))]
         budget: u64,
         /// Restart with doubled population when a run stalls (IPOP).
         #[arg(long)]
@@ -351,18 +351,18 @@ enum Command {
         #[arg(long)]
         model: Vec<PathBuf>,
         /// Simulated time in s.
-        #[arg(long, default_value_t = 5.0)]
+        #[arg(long, default_value_t = 5.0, value_parser = duration_seconds)]
         duration: f64,
         /// Joint formulation to measure (overrides the model file); impulse joints run rapier's
         /// pipeline with explicit contacts.
         #[arg(long, value_parser = ["multibody", "impulse"])]
         joints: Option<String>,
         /// rapier substeps per step (overrides the model file; rapier's pipeline only).
-        #[arg(long)]
+        #[arg(long, value_parser = substep_count)]
         substeps: Option<usize>,
         /// Also measure each model on the reference step (rapier's pipeline, explicit contacts,
         /// bracketed fibres) at this time step in s, and print the speed-up per simulated second.
-        #[arg(long)]
+        #[arg(long, value_parser = time_step)]
         reference: Option<f64>,
         /// Also time each part of the step and print its share.
         #[arg(long)]
@@ -371,16 +371,145 @@ enum Command {
         #[arg(long)]
         scenario: Vec<PathBuf>,
         /// Evaluations per thread-count measurement.
-        #[arg(long, default_value_t = 16)]
+        #[arg(long, default_value_t = 16, value_parser = count_up_to_10_000)]
         evaluations: usize,
         /// Also time one CMA-ES generation at this many parameters (λ from the default rule).
-        #[arg(long)]
+        #[arg(long, value_parser = count_up_to_10_000)]
         cma_dim: Option<usize>,
         /// Print one JSON object: `models` (us_per_step, realtime_factor, dt, cpu_s, profile,
         /// and `reference` and `speedup` with --reference), `evaluations`, `cma`.
         #[arg(long)]
         json: bool,
     },
+}
+
+/// A simulated duration in s: positive, finite, at most 600 s.
+fn duration_seconds(text: &str) -> Result<f64, String> {
+    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && v > 0.0 && v <= sts_opt::scenario::MAX_DURATION {
+        Ok(v)
+    } else {
+        Err(format!(
+            "must be a positive number of seconds, at most {}",
+            sts_opt::scenario::MAX_DURATION
+        ))
+    }
+}
+
+/// Frames per simulated second: positive, at most 100 000.
+fn frame_rate(text: &str) -> Result<f64, String> {
+    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && v > 0.0 && v <= 100_000.0 {
+        Ok(v)
+    } else {
+        Err("must be a positive number of frames per second, at most 100000".into())
+    }
+}
+
+/// An integration time step in s, within the model files' bounds.
+fn time_step(text: &str) -> Result<f64, String> {
+    use sts_opt::model::load::{MAX_TIME_STEP, MIN_TIME_STEP};
+    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if (MIN_TIME_STEP..=MAX_TIME_STEP).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "expected between {MIN_TIME_STEP} and {MAX_TIME_STEP} s"
+        ))
+    }
+}
+
+/// A worker thread count: 0 (all cores) to 1024.
+fn thread_count(text: &str) -> Result<usize, String> {
+    let v: usize = text.parse().map_err(|e| format!("{e}"))?;
+    if v <= sts_opt::scenario::MAX_THREADS {
+        Ok(v)
+    } else {
+        Err(format!(
+            "must be at most {}",
+            sts_opt::scenario::MAX_THREADS
+        ))
+    }
+}
+
+/// A rapier substep count, 1 to 64.
+fn substep_count(text: &str) -> Result<usize, String> {
+    let v: usize = text.parse().map_err(|e| format!("{e}"))?;
+    if (1..=sts_opt::model::load::MAX_SUBSTEPS).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "must be between 1 and {}",
+            sts_opt::model::load::MAX_SUBSTEPS
+        ))
+    }
+}
+
+/// A count of 1 to 10 000 (samples, evaluations, dimensions).
+fn count_up_to_10_000(text: &str) -> Result<usize, String> {
+    let v: usize = text.parse().map_err(|e| format!("{e}"))?;
+    if (1..=10_000).contains(&v) {
+        Ok(v)
+    } else {
+        Err("must be between 1 and 10000".into())
+    }
+}
+
+/// `path` made absolute through its existing part (the file itself may not exist yet), so that two
+/// spellings of one file compare equal.
+fn resolved(path: &Path) -> PathBuf {
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return p;
+    }
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    match (std::fs::canonicalize(parent), path.file_name()) {
+        (Ok(dir), Some(name)) => dir.join(name),
+        _ => path.to_path_buf(),
+    }
+}
+
+/// Whether `dir` is a run folder (it holds a run's `run.json` or `checkpoint.json`).
+fn is_run_folder(dir: &Path) -> bool {
+    dir.join("run.json").exists() || dir.join("checkpoint.json").exists()
+}
+
+/// Refuses to write the file `out` over one of this command's `inputs`, or over a file that a run
+/// folder already holds (its checkpoint, best parameters, scenario, history and log are the run).
+fn refuse_overwrite(out: &Path, inputs: &[&Path]) -> Result<()> {
+    let target = resolved(out);
+    if let Some(input) = inputs.iter().find(|i| resolved(i) == target) {
+        bail!(
+            "--out {}: that is this command's input {}; outputs never overwrite inputs, write elsewhere",
+            out.display(),
+            input.display()
+        );
+    }
+    if let Some(dir) = target.parent()
+        && is_run_folder(dir)
+        && target.exists()
+    {
+        bail!(
+            "--out {}: {} is a run folder and the file is one of its own; write elsewhere",
+            out.display(),
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// Refuses an output folder that is a run folder: the files written there would replace the
+/// run's own.
+fn refuse_run_folder_as_output(out: &Path) -> Result<()> {
+    if is_run_folder(out) {
+        bail!(
+            "--out {}: that is a run folder; write the outputs to a folder of their own",
+            out.display()
+        );
+    }
+    Ok(())
 }
 
 fn load(path: &Path) -> Result<Model> {
@@ -404,9 +533,13 @@ fn parse_pose(model: &Model, pose: &[String]) -> Result<Vec<f64>> {
         let d = model
             .dof_index(name)
             .with_context(|| format!("--pose: unknown DoF `{name}`"))?;
-        q[d] = value
+        let v: f64 = value
             .parse()
             .with_context(|| format!("--pose {name}: `{value}` is not a number"))?;
+        if !v.is_finite() {
+            bail!("--pose {name}: `{value}` is not a finite number (rad or m)");
+        }
+        q[d] = v;
     }
     Ok(q)
 }
@@ -459,7 +592,7 @@ fn read_par(input: &Path) -> Result<(ParFile, PathBuf)> {
     } else {
         input.to_path_buf()
     };
-    let text = std::fs::read_to_string(&path)
+    let text = sts_opt::output::read_input(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
     let par = ParFile::parse(&text, &path.display().to_string())?;
     Ok((par, path))
@@ -574,6 +707,7 @@ fn robustness(
         spreads: sts_opt::robustness::summarise(&outcomes, &p.spreads, duration),
         reference: outcomes[0].clone(),
     };
+    refuse_run_folder_as_output(out)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     write_atomic(
         &out.join("robustness.csv"),
@@ -677,9 +811,12 @@ fn sweep(
         .map(|a| sts_opt::sweep::parse_axis(a))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow::anyhow!(e))?;
+    let points = sts_opt::sweep::grid(&axes).map_err(|e| anyhow::anyhow!(e))?;
     let indices = sts_opt::sweep::indices_of(&base, &axes).map_err(|e| anyhow::anyhow!(e))?;
-    let points = sts_opt::sweep::grid(&axes);
     let name = name.unwrap_or_else(default_run_name);
+    if !sts_opt::output::is_one_component(&name) {
+        bail!("sweep name `{name}`: must be one folder name (not empty, no `/`, not `.` or `..`)");
+    }
     let guess = base.params.means();
     let chains = chain.then(|| {
         let values: Vec<f64> = points.iter().map(|p| p[0]).collect();
@@ -969,7 +1106,8 @@ fn run(cli: Cli) -> Result<()> {
             let s = load_scenario(&scenario, &overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
             warn_init_report(&s.init_report);
             let name = name.unwrap_or_else(default_run_name);
-            let dir = create_run_dir(&s, &results, &name).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let (dir, _lock) =
+                create_run_dir(&s, &results, &name).map_err(|e| anyhow::anyhow!("{e}"))?;
             let cp = initial_checkpoint(&s);
             optimise(s, cp, &dir, json)?;
         }
@@ -979,6 +1117,19 @@ fn run(cli: Cli) -> Result<()> {
             threads,
             json,
         } => {
+            let _lock = lock_run_dir(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+            if !run_dir.join("checkpoint.json").exists() {
+                bail!(
+                    "{}: the run stopped before its first checkpoint, so there is nothing to \
+                     resume; start it again with `sts-opt run SCENARIO --name {}` (it may reuse \
+                     this folder)",
+                    run_dir.display(),
+                    run_dir
+                        .file_name()
+                        .and_then(|n| n.to_str())
+                        .unwrap_or("NAME")
+                );
+            }
             let mut s = load_scenario(&run_dir.join("scenario.ron"), &[])
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             let mut cp = read_checkpoint_of(
@@ -1053,8 +1204,11 @@ fn run(cli: Cli) -> Result<()> {
                 }
             };
             match out {
-                Some(p) => write_atomic(&p, text.as_bytes())
-                    .with_context(|| format!("cannot write {}", p.display()))?,
+                Some(p) => {
+                    refuse_overwrite(&p, &[&run_dir.join("scenario.ron")])?;
+                    write_atomic(&p, text.as_bytes())
+                        .with_context(|| format!("cannot write {}", p.display()))?
+                }
                 None => print!("{text}"),
             }
         }
@@ -1071,6 +1225,11 @@ fn run(cli: Cli) -> Result<()> {
             value,
             scenario,
         } => {
+            let mut inputs: Vec<&Path> = vec![&input];
+            inputs.extend(stds_from.as_deref());
+            inputs.extend(stds_of.iter().chain(&values_of).map(|(_, p)| p.as_path()));
+            inputs.extend(scenario.as_deref());
+            refuse_overwrite(&out, &inputs)?;
             let read_each = |list: &[(String, PathBuf)]| -> anyhow::Result<Vec<(String, ParFile)>> {
                 list.iter()
                     .map(|(pattern, p)| read_par(p).map(|(par, _)| (pattern.clone(), par)))
@@ -1123,6 +1282,10 @@ fn run(cli: Cli) -> Result<()> {
             par,
             scenario,
         } => {
+            let mut inputs: Vec<&Path> = vec![&model];
+            inputs.extend(par.as_deref());
+            inputs.extend(scenario.as_deref());
+            refuse_overwrite(&out, &inputs)?;
             let mut m = load(&model)?;
             if let Some(par_path) = par {
                 let (s, x, par_path) = scenario_and_values(&par_path, scenario, &[])?;
@@ -1201,7 +1364,7 @@ fn run(cli: Cli) -> Result<()> {
             let baseline: Option<sts_opt::report::Analysis> = match baseline {
                 Some(p) => Some(
                     serde_json::from_str(
-                        &std::fs::read_to_string(&p)
+                        &sts_opt::output::read_input(&p)
                             .with_context(|| format!("cannot read {}", p.display()))?,
                     )
                     .with_context(|| format!("{}: not an analysis.json", p.display()))?,
@@ -1235,6 +1398,7 @@ fn run(cli: Cli) -> Result<()> {
                 )
             };
             let (score, table) = Evaluator::new(s).evaluate_recorded(&x, interval);
+            refuse_run_folder_as_output(&out)?;
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
             write_atomic(
@@ -1281,6 +1445,7 @@ fn run(cli: Cli) -> Result<()> {
             let name = s.model.name.clone();
             let ev = Evaluator::new(s);
             let (score, table) = ev.evaluate_recorded(&x, interval);
+            refuse_run_folder_as_output(&out)?;
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
             write_atomic(
@@ -1393,9 +1558,10 @@ fn run(cli: Cli) -> Result<()> {
             if !(rate.is_finite() && rate > 0.0) {
                 bail!("--rate must be a positive number of frames per second");
             }
+            refuse_run_folder_as_output(&out)?;
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
-            let text = std::fs::read_to_string(&model)
+            let text = sts_opt::output::read_input(&model)
                 .with_context(|| format!("cannot read {}", model.display()))?;
             if text.contains("Scenario(") {
                 // A scenario: its reflex controller at the initial parameter means.
@@ -1439,7 +1605,7 @@ fn run(cli: Cli) -> Result<()> {
                 csv.display()
             );
             if let Some(e) = rec.error {
-                println!("stopped early: {e}");
+                bail!("the simulation stopped early: {e} (the frames up to it are written)");
             }
         }
         Command::CmaBench {

@@ -132,6 +132,35 @@ pub fn record_row(state: &SimState, row: &mut Vec<f64>) {
     row.extend(&state.passive_torques);
 }
 
+/// Whether `name` is one plain path component: not empty, not `.` or `..`, no separator (a run,
+/// sweep or scenario name, which becomes a folder under the results root).
+pub fn is_one_component(name: &str) -> bool {
+    !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0'])
+}
+
+/// Largest input file read (bytes): a model, scenario, parameter file, table or checkpoint is far
+/// smaller, and a device or a mistaken path (`/dev/zero`) must not fill the memory.
+pub const MAX_INPUT_BYTES: u64 = 64 * 1024 * 1024;
+
+/// Reads a text input file of at most [`MAX_INPUT_BYTES`], refusing a larger one (or an endless
+/// device) after reading that much and nothing more.
+pub fn read_input(path: &Path) -> io::Result<String> {
+    use std::io::Read;
+    let file = std::fs::File::open(path)?;
+    if file.metadata()?.is_dir() {
+        return Err(io::Error::other("is a folder, not a file"));
+    }
+    let mut text = String::new();
+    file.take(MAX_INPUT_BYTES + 1).read_to_string(&mut text)?;
+    if text.len() as u64 > MAX_INPUT_BYTES {
+        return Err(io::Error::other(format!(
+            "larger than {} MB: refused as an input file",
+            MAX_INPUT_BYTES / (1024 * 1024)
+        )));
+    }
+    Ok(text)
+}
+
 /// Writes `contents` to `path` atomically: a temporary file beside it, then a rename.
 pub fn write_atomic(path: &Path, contents: &[u8]) -> io::Result<()> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
@@ -215,7 +244,7 @@ pub enum TableError {
 /// Reads an OpenSim `.sto`/`.mot` (header up to `endheader`, tab-separated) or CSV table.
 pub fn read_table(path: &Path) -> Result<Table, TableError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| TableError::Io {
+    let text = read_input(path).map_err(|source| TableError::Io {
         path: p.clone(),
         source,
     })?;

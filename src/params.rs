@@ -352,14 +352,33 @@ impl ParFile {
                     fields.len()
                 )));
             }
-            let num = |k: usize| -> Result<f64, ParamError> {
-                fields[k]
-                    .parse::<f64>()
-                    .map_err(|_| err(format!("`{}` is not a number", fields[k])))
+            // The field's position, not its text: a wrong file is not echoed back.
+            let num = |k: usize, what: &str| -> Result<f64, ParamError> {
+                match fields[k].parse::<f64>() {
+                    Ok(v) if v.is_finite() => Ok(v),
+                    Ok(_) => Err(err(format!(
+                        "the {what} (field {}) must be a finite number",
+                        k + 1
+                    ))),
+                    Err(_) => Err(err(format!("the {what} (field {}) is not a number", k + 1))),
+                }
             };
-            let value = num(1)?;
-            let mean = if fields.len() > 2 { num(2)? } else { value };
-            let std = if fields.len() > 3 { num(3)? } else { 0.0 };
+            let value = num(1, "value")?;
+            let mean = if fields.len() > 2 {
+                num(2, "mean")?
+            } else {
+                value
+            };
+            let std = if fields.len() > 3 {
+                num(3, "std")?
+            } else {
+                0.0
+            };
+            if !(0.0..=MAX_STD).contains(&std) {
+                return Err(err(format!(
+                    "the std (field 4) must be between 0 (locked) and {MAX_STD}, found {std:?}"
+                )));
+            }
             if seen.insert(fields[0].to_string(), i).is_some() {
                 return Err(err(format!("parameter `{}` appears twice", fields[0])));
             }
@@ -368,6 +387,13 @@ impl ParFile {
                 value,
                 mean,
                 std,
+            });
+        }
+        if entries.is_empty() {
+            return Err(ParamError::Format {
+                file: file.to_string(),
+                line: 1,
+                message: "no parameters: expected lines of `name value mean std`".into(),
             });
         }
         Ok(Self { entries })
@@ -383,6 +409,10 @@ impl ParFile {
         self.entries.iter().find(|e| e.name == name)
     }
 }
+
+/// Largest standard deviation a `.par` file may give a parameter: far above any gain or prosthesis
+/// setting's range, far below what overflows σ.
+pub const MAX_STD: f64 = 1e6;
 
 /// How to turn a result's `.par` file into the init file of the next optimisation (`sts-opt
 /// init`): every mean starts at the entry's value, then stds and values are edited by name

@@ -964,7 +964,7 @@ pub fn compensation(a: &Analysis, b: &Analysis) -> String {
 
 /// Reads `history.csv`.
 pub fn read_history(path: &Path) -> Result<Vec<HistoryRow>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = crate::output::read_input(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();

@@ -682,11 +682,20 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
         file: path.to_path_buf(),
         line: e.span.start.line,
         column: e.span.start.col,
-        message: format!(
-            "{} (expected a `Scenario(...)` as in scenarios/baseline.ron or a \
-             `ScenarioPatch(...)` as in scenarios/continuation/)",
-            e.code
-        ),
+        message: match &e.code {
+            // Not even the right kind of file: say so without echoing its first word.
+            ron::Error::NoSuchEnumVariant { outer, .. }
+                if outer.as_deref() == Some("ScenarioFile") =>
+            {
+                "not a scenario file: it does not start with `Scenario(` or `ScenarioPatch(` \
+                 (see scenarios/baseline.ron)"
+                    .to_string()
+            }
+            code => format!(
+                "{code} (expected a `Scenario(...)` as in scenarios/baseline.ron or a \
+                 `ScenarioPatch(...)` as in scenarios/continuation/)"
+            ),
+        },
     })?;
     let patch = match file {
         ScenarioFile::Scenario(mut spec) => {
@@ -702,7 +711,7 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
         ));
     }
     let base_path = path.parent().unwrap_or(Path::new(".")).join(&patch.base);
-    let base_text = std::fs::read_to_string(&base_path).map_err(|e| {
+    let base_text = crate::output::read_input(&base_path).map_err(|e| {
         fail(
             &patch.base,
             format!("cannot read base scenario `{}`: {e}", base_path.display()),
@@ -752,7 +761,7 @@ fn read_spec(path: &Path, text: &str, depth: usize) -> Result<ScenarioSpec, Scen
 
 /// Loads a scenario file, applies `key=value` overrides, loads its model and resolves everything.
 pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, ScenarioError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+    let text = crate::output::read_input(path).map_err(|e| ScenarioError {
         file: path.to_path_buf(),
         line: 1,
         column: 1,
@@ -769,6 +778,14 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
             // Text that is not RON is a string (a path: `model=models/x.ron`); a setting of
             // another type still rejects it when the tree is read back.
             let v = override_value(raw).unwrap_or_else(|_| ron::Value::String(raw.to_string()));
+            if let ron::Value::Number(n) = &v
+                && !n.into_f64().is_finite()
+            {
+                return Err(fail(
+                    "",
+                    format!("override `{o}`: `{raw}` is not a finite number"),
+                ));
+            }
             set_path(&mut tree, key, &v, &format!("override `{o}`")).map_err(|m| fail("", m))?;
         }
         spec = serde_json::from_value(tree)
@@ -803,7 +820,7 @@ pub fn load_scenario(path: &Path, overrides: &[String]) -> Result<Scenario, Scen
     let mut init_report = crate::params::InitReport::default();
     if let Some(init) = &spec.optimizer.init_file {
         let p = dir.join(init);
-        let par_text = std::fs::read_to_string(&p).map_err(|e| {
+        let par_text = crate::output::read_input(&p).map_err(|e| {
             fail(
                 written_path(&text, init),
                 format!("init_file `{}`: {e}", p.display()),
@@ -974,6 +991,15 @@ fn parameter_targets(m: &Model) -> [Vec<&str>; 4] {
 fn check_settings(spec: &ScenarioSpec) -> Result<(), Problem> {
     let o = &spec.optimizer;
     let bad = |k: &str, m: String| Err((k.to_string(), m));
+    if !crate::output::is_one_component(&spec.name) {
+        return bad(
+            "name",
+            format!(
+                "`name` {:?} must be one folder name (not empty, no `/`, not `.` or `..`): runs go to RESULTS/NAME/",
+                spec.name
+            ),
+        );
+    }
     if o.generations == 0 {
         return bad(
             "generations",
@@ -995,21 +1021,108 @@ fn check_settings(spec: &ScenarioSpec) -> Result<(), Problem> {
     if !(o.std_scale.is_finite() && o.std_scale > 0.0) {
         return bad("std_scale", "optimizer.std_scale must be positive".into());
     }
+    for (key, value, max) in [
+        ("threads", o.threads, MAX_THREADS),
+        ("generations", o.generations as usize, MAX_GENERATIONS),
+        ("batch", o.batch, MAX_BATCH),
+        ("rounds", o.rounds, MAX_ROUNDS),
+        ("population", o.population.unwrap_or(2), MAX_POPULATION),
+    ] {
+        if value > max {
+            return bad(
+                key,
+                format!("optimizer.{key} must be at most {max}, found {value}"),
+            );
+        }
+    }
     let ob = &spec.objective;
-    if !(ob.duration.is_finite() && ob.duration > 0.0) {
+    if !(ob.duration.is_finite() && ob.duration > 0.0 && ob.duration <= MAX_DURATION) {
         return bad(
             "duration",
-            "objective.duration must be a positive number of seconds".into(),
+            format!(
+                "objective.duration must be a positive number of seconds, at most {MAX_DURATION}, found {:?}",
+                ob.duration
+            ),
         );
     }
-    if !ob.failure_score.is_finite() {
+    if !(ob.failure_score.is_finite() && ob.failure_score > 0.0 && ob.failure_score <= 1e12) {
         return bad(
             "failure_score",
-            "objective.failure_score must be finite".into(),
+            format!(
+                "objective.failure_score must be positive (it bounds every score from above) and at most 1e12, found {:?}",
+                ob.failure_score
+            ),
+        );
+    }
+    if !(ob.fall_fraction.is_finite() && ob.fall_fraction > 0.0 && ob.fall_fraction < 1.0) {
+        return bad(
+            "fall_fraction",
+            format!(
+                "objective.fall_fraction must lie between 0 and 1 (of the initial COM height), found {:?}",
+                ob.fall_fraction
+            ),
+        );
+    }
+    // Every weight of the objective, however deep: a negative one would reward what it measures.
+    let tree = serde_json::to_value(ob).map_err(|e| ("objective".to_string(), e.to_string()))?;
+    if let Some((key, value, place)) = negative_weight(&tree) {
+        return bad(
+            &place,
+            format!("objective: `{key}` must be zero or a positive weight, found {value}"),
         );
     }
     Ok(())
 }
+
+/// The first field named `weight` or `…_weight` whose value is not a finite number ≥ 0: its
+/// name, its value, and the text that locates it (the enclosing entry's `name` or field).
+fn negative_weight(v: &serde_json::Value) -> Option<(String, String, String)> {
+    fn search(v: &serde_json::Value, place: &str) -> Option<(String, String, String)> {
+        match v {
+            serde_json::Value::Object(map) => {
+                let here = map
+                    .get("name")
+                    .and_then(|n| n.as_str())
+                    .map_or(place.to_string(), |n| format!("\"{n}\""));
+                map.iter().find_map(|(k, x)| {
+                    let weight = k == "weight" || k.ends_with("_weight");
+                    let place = if weight && k != "weight" {
+                        k.clone()
+                    } else {
+                        here.clone()
+                    };
+                    match x {
+                        serde_json::Value::Number(n)
+                            if weight && !n.as_f64().is_some_and(|w| w >= 0.0) =>
+                        {
+                            Some((k.clone(), n.to_string(), place))
+                        }
+                        serde_json::Value::Null if weight => Some((k.clone(), "NaN".into(), place)),
+                        _ => search(x, &format!("{k}:")),
+                    }
+                })
+            }
+            serde_json::Value::Array(items) => items.iter().find_map(|x| search(x, place)),
+            _ => None,
+        }
+    }
+    search(v, "objective")
+}
+
+/// Largest worker thread count a scenario may ask for.
+pub const MAX_THREADS: usize = 1024;
+/// Largest generation budget per round.
+pub const MAX_GENERATIONS: usize = 1_000_000;
+/// Largest batch (parallel optimisations) and round count.
+pub const MAX_BATCH: usize = 1024;
+/// See [`MAX_BATCH`].
+pub const MAX_ROUNDS: usize = 10_000;
+/// Largest CMA-ES population.
+pub const MAX_POPULATION: usize = 10_000;
+/// Longest simulated duration (s).
+pub const MAX_DURATION: f64 = 600.0;
+/// Longest neural delay (s).
+pub const MAX_DELAY: f64 = 1.0;
 
 fn strip_side(name: &str) -> &str {
     name.strip_suffix("_r")
@@ -1106,10 +1219,13 @@ fn build_parameters(
             Some(s) => muscle(s)?,
             None => target,
         };
-        if !(r.delay.is_finite() && r.delay >= 0.0) {
+        if !(0.0..=MAX_DELAY).contains(&r.delay) {
             return Err((
                 format!("\"{}\"", r.target),
-                format!("reflex on `{}`: delay must be ≥ 0 s", r.target),
+                format!(
+                    "reflex on `{}`: delay must be between 0 and {MAX_DELAY} s, found {:?}",
+                    r.target, r.delay
+                ),
             ));
         }
         let stem = match &r.source {
@@ -1146,6 +1262,15 @@ fn build_parameters(
                 ),
             )
         })?;
+        if !(0.0..=MAX_DELAY).contains(&v.delay) {
+            return Err((
+                format!("\"{}\"", v.dof),
+                format!(
+                    "vestibular reflex on `{}`: delay must be between 0 and {MAX_DELAY} s, found {:?}",
+                    v.target, v.delay
+                ),
+            ));
+        }
         let stem = format!("{}-{}", side(&v.target), v.dof);
         vestibular.push(VestibularLayout {
             target,
@@ -1177,6 +1302,15 @@ fn build_parameters(
                 format!("trunk controller: unknown body `{}`", t.body),
             )
         })?;
+        if !(0.0..=MAX_DELAY).contains(&t.delay) {
+            return Err((
+                format!("\"{}\"", t.body),
+                format!(
+                    "trunk controller on `{}`: delay must be between 0 and {MAX_DELAY} s, found {:?}",
+                    t.actuator, t.delay
+                ),
+            ));
+        }
         let stem = t.actuator.clone();
         trunk.push(TrunkLayout {
             actuator,

@@ -4,7 +4,7 @@
 
 use crate::evaluate::Evaluator;
 use crate::optim::run::{
-    Outcome, Reporter, create_run_dir, drive, initial_checkpoint, read_checkpoint_of,
+    Outcome, Reporter, create_run_dir, drive, initial_checkpoint, lock_run_dir, read_checkpoint_of,
 };
 use crate::output::write_atomic;
 use crate::params::ParFile;
@@ -92,7 +92,18 @@ fn round_to(v: f64, decimals: Option<i32>) -> f64 {
 }
 
 /// The cartesian product of the axes' values, first axis slowest.
-pub fn grid(axes: &[SweepAxis]) -> Vec<Vec<f64>> {
+pub fn grid(axes: &[SweepAxis]) -> Result<Vec<Vec<f64>>, String> {
+    let count = axes
+        .iter()
+        .try_fold(1usize, |n, a| n.checked_mul(a.values.len()))
+        .filter(|&n| n <= MAX_GRID_POINTS);
+    if count.is_none() {
+        let sizes: Vec<String> = axes.iter().map(|a| a.values.len().to_string()).collect();
+        return Err(format!(
+            "a grid of {} points is over the {MAX_GRID_POINTS} a sweep may have; use coarser steps",
+            sizes.join(" × ")
+        ));
+    }
     let mut points = vec![Vec::new()];
     for a in axes {
         points = points
@@ -100,8 +111,11 @@ pub fn grid(axes: &[SweepAxis]) -> Vec<Vec<f64>> {
             .flat_map(|p| a.values.iter().map(move |&v| [p.clone(), vec![v]].concat()))
             .collect();
     }
-    points
+    Ok(points)
 }
+
+/// Most points a sweep's grid may have in all.
+pub const MAX_GRID_POINTS: usize = 10_000;
 
 /// The order a chained sweep of one axis runs its `values` (ascending) in, from an initial guess
 /// at `start`: the indices of the values at or above `start`, upward, and those below it,
@@ -170,7 +184,14 @@ pub fn indices_of(base: &Scenario, axes: &[SweepAxis]) -> Result<Vec<usize>, Str
                     })
                     .take(8)
                     .collect();
-                format!("unknown parameter `{}` (e.g. {})", a.name, close.join(", "))
+                if close.is_empty() {
+                    format!(
+                        "unknown parameter `{}` (`sts-opt resolve SCENARIO` lists the scenario's parameters)",
+                        a.name
+                    )
+                } else {
+                    format!("unknown parameter `{}` (e.g. {})", a.name, close.join(", "))
+                }
             })?;
             let p = &base.params.params[i];
             match a.values.iter().find(|v| **v < p.min || **v > p.max) {
@@ -282,19 +303,20 @@ impl Sweep<'_> {
         overrides.push("optimizer.init_use_values=true".into());
         let mut s = load_scenario(self.scenario, &overrides).map_err(|e| e.to_string())?;
         s.spec.optimizer.threads = self.threads;
-        let (dir, mut cp) = if self.resume && dir.join("checkpoint.json").exists() {
+        let (dir, mut cp, _lock) = if self.resume && dir.join("checkpoint.json").exists() {
+            let lock = lock_run_dir(&dir).map_err(|e| e.to_string())?;
             let cp = read_checkpoint_of(
                 &dir,
                 &s,
                 "--resume needs the command line the sweep started with",
             )
             .map_err(|e| e.to_string())?;
-            (dir, cp)
+            (dir, cp, lock)
         } else {
-            let dir =
+            let (dir, lock) =
                 create_run_dir(&s, &self.root, &format!("point-{k}")).map_err(|e| e.to_string())?;
             let cp = initial_checkpoint(&s);
-            (dir, cp)
+            (dir, cp, lock)
         };
         let model = s.model.clone();
         let ev = Evaluator::new(s);

@@ -315,7 +315,7 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
         &std::fs::read_to_string(dir("straight").join("checkpoint.json")).unwrap(),
     )
     .unwrap();
-    assert_eq!(score["total"], cp["best"]["score"]["total"]);
+    assert_eq!(score["total"], cp["checkpoint"]["best"]["score"]["total"]);
 
     // `--use final-mean` writes the distribution mean of the member with the lowest best as
     // the checkpoint holds it, not the best individual.
@@ -333,7 +333,7 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
         .skip(1)
         .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
         .collect();
-    let members = cp["members"].as_array().unwrap();
+    let members = cp["checkpoint"]["members"].as_array().unwrap();
     let lowest = members
         .iter()
         .min_by(|a, b| {
@@ -350,7 +350,7 @@ fn kill_9_and_ctrl_c_then_resume_equal_an_uninterrupted_run() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert_eq!(values, mean);
-    let best: Vec<f64> = cp["best"]["x"]
+    let best: Vec<f64> = cp["checkpoint"]["best"]["x"]
         .as_array()
         .unwrap()
         .iter()
@@ -905,7 +905,10 @@ fn robustness_writes_its_table_summary_and_plot_and_refuses_bad_settings() {
             vec!["--spread", "0"],
             "a spread must be above 0 and at most 0.1",
         ),
-        (vec!["--samples", "0"], "--samples must be at least 1"),
+        (
+            vec!["--samples", "0"],
+            "invalid value '0' for '--samples <SAMPLES>': must be between 1 and 10000",
+        ),
         (
             vec!["--only", "phase9.*"],
             "`phase9.*` matches no parameter",

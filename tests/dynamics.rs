@@ -357,14 +357,21 @@ fn a_diverging_fast_step_ends_with_a_reason_not_a_panic() {
     }
     let e = stopped.expect("the simulation diverges");
     eprintln!("stopped: {e}");
-    assert!(e.to_string().contains("non-finite"), "{e}");
+    // Caught while still finite: a speed over the physical bound.
+    assert!(e.to_string().contains("diverged"), "{e}");
 
     let mut s = load_scenario(&common::path("scenarios/baseline.ron"), &[]).unwrap();
     s.model = m;
     let x = s.params.means();
     let score = Evaluator::new(s.clone()).evaluate(&x);
     eprintln!("score {} ({:?})", score.total, score.reason);
-    assert!(score.total.is_finite());
+    assert_eq!(score.total, s.spec.objective.failure_score);
+    assert!(
+        score
+            .reason
+            .as_deref()
+            .is_some_and(|r| r.contains("diverged"))
+    );
     assert!(
         score.simulated_time < 0.1,
         "ended early: {}",

@@ -1497,7 +1497,7 @@ fn basal_metabolic_rate_at_rest() {
 }
 
 fn run_to_end(s: Scenario, root: &Path, name: &str, interrupt_first: bool) -> PathBuf {
-    let dir = create_run_dir(&s, root, name).unwrap();
+    let (dir, _lock) = create_run_dir(&s, root, name).unwrap();
     let mut cp = initial_checkpoint(&s);
     let ev = Evaluator::new(s);
     let flag = Arc::new(AtomicBool::new(interrupt_first));
@@ -1712,7 +1712,7 @@ fn sweep_ranges_expand_and_bad_ones_are_refused() {
             .contains("expected NAME=START:STOP:STEP")
     );
     let b = parse_axis("c=1:2:1").unwrap();
-    assert_eq!(grid(&[a, b]).len(), 10);
+    assert_eq!(grid(&[a, b]).unwrap().len(), 10);
     // Grid points are the numbers one would write, the doubles that parsing them gives.
     let thesis = parse_axis("k=0:0.3:0.1").unwrap().values;
     assert_eq!(thesis, vec![0.0, 0.1, 0.2, 0.3], "not 0.30000000000000004");

@@ -366,7 +366,7 @@ fn locate_all<T>(
 }
 
 fn parse_file(path: &Path, sources: &mut Sources) -> Result<(ModelFile, usize), Vec<Diagnostic>> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
+    let text = crate::output::read_input(path).map_err(|e| {
         vec![Diagnostic {
             severity: Severity::Error,
             file: path.to_path_buf(),
@@ -385,10 +385,17 @@ fn parse_file(path: &Path, sources: &mut Sources) -> Result<(ModelFile, usize), 
             file: path.to_path_buf(),
             line: e.span.start.line,
             column: e.span.start.col,
-            message: format!(
-                "{} (expected a `Model(...)` or `ModelPatch(...)` as in scenarios/models/)",
-                e.code
-            ),
+            message: match &e.code {
+                // Not even the right kind of file: say so without echoing its first word.
+                ron::Error::NoSuchEnumVariant { outer, .. }
+                    if outer.as_deref() == Some("ModelFile") =>
+                {
+                    "not a model file: it does not start with `Model(` or `ModelPatch(` (see scenarios/models/)".to_string()
+                }
+                code => format!(
+                    "{code} (expected a `Model(...)` or `ModelPatch(...)` as in scenarios/models/)"
+                ),
+            },
         }]),
     }
 }
@@ -507,6 +514,19 @@ pub const MAX_PATCH_DEPTH: usize = 32;
 
 /// Shortest accepted time step (s): below it a rise costs millions of steps.
 pub const MIN_TIME_STEP: f64 = 1e-5;
+
+/// Largest body mass (kg) and principal moment of inertia (kg·m²) a model may give: far above any
+/// human segment or prosthesis, far below what overflows the dynamics.
+pub const MAX_BODY_MASS: f64 = 1000.0;
+/// See [`MAX_BODY_MASS`].
+pub const MAX_BODY_INERTIA: f64 = 1000.0;
+/// How far outside its range an initial pose value may lie with a warning (deg for rotations, m
+/// for translations); further is an error.
+pub const POSE_OUTSIDE_RANGE_DEG: f64 = 10.0;
+/// See [`POSE_OUTSIDE_RANGE_DEG`].
+pub const POSE_OUTSIDE_RANGE_M: f64 = 0.05;
+/// Largest joint offset from a body's centre of mass (m).
+pub const MAX_OFFSET: f64 = 10.0;
 
 /// Longest accepted time step (s): stiff contacts and short-tendon muscles need at most this.
 pub const MAX_TIME_STEP: f64 = 5e-3;
@@ -764,7 +784,29 @@ impl Checker<'_> {
         let at = self.sources.field(at, field);
         self.error(
             at,
-            format!("{what}: `{field}` must be a positive number of {unit}, found {value}"),
+            format!("{what}: `{field}` must be a positive number of {unit}, found {value:?}"),
+        );
+        false
+    }
+
+    /// Checks that a value is finite and within [lo, hi].
+    #[allow(clippy::too_many_arguments)]
+    fn within(
+        &mut self,
+        at: Origin,
+        field: &str,
+        what: &str,
+        value: f64,
+        (lo, hi): (f64, f64),
+        unit: &str,
+    ) -> bool {
+        if value.is_finite() && (lo..=hi).contains(&value) {
+            return true;
+        }
+        let at = self.sources.field(at, field);
+        self.error(
+            at,
+            format!("{what}: `{field}` must be between {lo} and {hi} {unit}, found {value:?}"),
         );
         false
     }
@@ -833,11 +875,13 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
                 "`ground` is reserved for the world and cannot be a body name".into(),
             );
         }
-        c.positive(o, "mass", &what, b.mass, "kg");
-        let ok = b
-            .inertia
-            .iter()
-            .all(|&v| c.positive(o, "inertia", &what, v, "kg·m²"));
+        if c.positive(o, "mass", &what, b.mass, "kg") {
+            c.within(o, "mass", &what, b.mass, (0.0, MAX_BODY_MASS), "kg");
+        }
+        let ok = b.inertia.iter().all(|&v| {
+            c.positive(o, "inertia", &what, v, "kg·m²")
+                && c.within(o, "inertia", &what, v, (0.0, MAX_BODY_INERTIA), "kg·m²")
+        });
         if ok {
             let mut i = b.inertia;
             i.sort_by(f64::total_cmp);
@@ -912,8 +956,18 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
                     j.child, s.joints[prev].name
                 ));
         }
-        c.finite(o, "pos_in_parent", &what, &j.pos_in_parent);
-        c.finite(o, "pos_in_child", &what, &j.pos_in_child);
+        for (field, offset) in [
+            ("pos_in_parent", &j.pos_in_parent),
+            ("pos_in_child", &j.pos_in_child),
+        ] {
+            if c.finite(o, field, &what, offset) && offset.iter().any(|v| v.abs() > MAX_OFFSET) {
+                let at = sources.field(o, field);
+                c.error(
+                    at,
+                    format!("{what}: `{field}` must lie within {MAX_OFFSET} m of the body, found {offset:?}"),
+                );
+            }
+        }
         joint_bodies.push((parent, child));
     }
     if roots.len() != 1 {
@@ -1068,6 +1122,31 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         if let Some(i) = dof_of(&mut c, at, k, "initial_pose") {
             if v.is_finite() {
                 dofs[i].initial = *v;
+                if let Some((lo, hi)) = dofs[i].range
+                    && !(lo..=hi).contains(v)
+                {
+                    let (value, lo, hi, unit, slack) = match dofs[i].kind {
+                        DofKind::Rotation => (
+                            v.to_degrees(),
+                            lo.to_degrees(),
+                            hi.to_degrees(),
+                            "deg",
+                            POSE_OUTSIDE_RANGE_DEG,
+                        ),
+                        DofKind::Translation => (*v, lo, hi, "m", POSE_OUTSIDE_RANGE_M),
+                    };
+                    let message = format!(
+                        "initial_pose: `{k}` = {value:.3} {unit} lies outside its range {lo:.3} to {hi:.3} {unit}"
+                    );
+                    if value < lo - slack || value > hi + slack {
+                        c.error(at, format!("{message} by more than {slack} {unit}"));
+                    } else {
+                        c.warn(
+                            at,
+                            format!("{message}; its limit pushes it back from the first step"),
+                        );
+                    }
+                }
             } else {
                 c.error(
                     at,
@@ -1258,9 +1337,15 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
             });
         }
     }
-    let mut passive_joints = Vec::new();
+    let mut passive_joints: Vec<PassiveJoint> = Vec::new();
     for (p, &o) in s.passive_joints.iter().zip(&d.passive) {
         if let Some(pj) = check_passive(&mut c, p, o, &dof_of, &dofs) {
+            if passive_joints.iter().any(|other| other.dof == pj.dof) {
+                c.error(
+                    o,
+                    format!("passive joint on `{}`: that DoF already has a passive joint; give it one spring and damper", p.dof),
+                );
+            }
             passive_joints.push(pj);
         }
     }
@@ -1326,13 +1411,28 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
         ),
         ("activation_rate", md.activation_rate, "1/s"),
         ("deactivation_rate", md.deactivation_rate, "1/s"),
-        ("min_excitation", md.min_excitation, "(fraction)"),
-        ("initial_activation", md.initial_activation, "(fraction)"),
         ("tissue_density", md.tissue_density, "kg/m³"),
         ("specific_tension", md.specific_tension, "Pa"),
     ] {
         c.positive(md_at, field, "muscle_dynamics", v, unit);
     }
+    // Excitations run from min_excitation to 1 (every muscle's maximum).
+    c.within(
+        md_at,
+        "min_excitation",
+        "muscle_dynamics",
+        md.min_excitation,
+        (0.0, 0.99),
+        "(fraction; the maximum is 1)",
+    );
+    c.within(
+        md_at,
+        "initial_activation",
+        "muscle_dynamics",
+        md.initial_activation,
+        (0.0, 1.0),
+        "(fraction)",
+    );
     c.non_negative(
         md_at,
         "fibre_damping",

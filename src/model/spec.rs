@@ -7,6 +7,35 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+/// A map of numbers by name that refuses a name given twice (a plain map keeps the last one
+/// silently).
+fn unique_keys<'de, D>(deserializer: D) -> Result<BTreeMap<String, f64>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    struct UniqueKeys;
+    impl<'de> serde::de::Visitor<'de> for UniqueKeys {
+        type Value = BTreeMap<String, f64>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a map of numbers by name, each name once")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(
+            self,
+            mut map: A,
+        ) -> Result<Self::Value, A::Error> {
+            let mut out = BTreeMap::new();
+            while let Some((key, value)) = map.next_entry::<String, f64>()? {
+                if out.contains_key(&key) {
+                    return Err(serde::de::Error::custom(format!("`{key}` is given twice")));
+                }
+                out.insert(key, value);
+            }
+            Ok(out)
+        }
+    }
+    deserializer.deserialize_map(UniqueKeys)
+}
+
 /// A model file holds either a complete model or a patch that names a base model and lists what
 /// differs (used for the prosthesis model, so that it stays data, not code).
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -42,7 +71,7 @@ pub struct ModelSpec {
     /// Ground and chair.
     pub environment: EnvironmentSpec,
     /// Initial generalised coordinates by DoF name (rad or m); unlisted DoFs start at 0.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "unique_keys")]
     pub initial_pose: BTreeMap<String, f64>,
     /// Controlled torque actuators, one per DoF.
     #[serde(default)]
@@ -490,7 +519,7 @@ pub struct ModelPatch {
     #[serde(default)]
     pub add_actuators: Vec<ActuatorSpec>,
     /// Initial pose values to override.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "unique_keys")]
     pub initial_pose: BTreeMap<String, f64>,
     /// Integration settings to override (a time-step check of a result without copying models).
     #[serde(default)]

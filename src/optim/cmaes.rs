@@ -221,6 +221,16 @@ pub enum TellError {
     },
 }
 
+/// Whether a serialised random state holds only zeros.
+fn rng_is_zero(v: &serde_json::Value) -> bool {
+    match v {
+        serde_json::Value::Number(n) => n.as_u64() == Some(0),
+        serde_json::Value::Array(a) => a.iter().all(rng_is_zero),
+        serde_json::Value::Object(o) => o.values().all(rng_is_zero),
+        _ => false,
+    }
+}
+
 fn reflect(x: f64, lo: f64, hi: f64) -> f64 {
     if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
         return if x < lo {
@@ -293,6 +303,74 @@ impl CmaEs {
         self.strategy =
             Strategy::with_covariance(self.dim().max(1), Some(self.strategy.lambda), covariance);
         self
+    }
+
+    /// Checks that a state read back from a file fits together for `n` parameters: the indices,
+    /// sizes, strategy constants, step size and random state, so that `ask` and `tell` can run
+    /// on it.
+    pub fn validate(&self, n: usize) -> Result<(), String> {
+        let s = &self.strategy;
+        if self.mean.len() != n || self.lower.len() != n || self.upper.len() != n {
+            return Err(format!("mean and bounds must have {n} values"));
+        }
+        if !self.free.windows(2).all(|w| w[0] < w[1]) || self.free.last().is_some_and(|&i| i >= n) {
+            return Err(format!("free indices must increase and stay below {n}"));
+        }
+        let m = self.free.len();
+        if !(2..=crate::scenario::MAX_POPULATION).contains(&s.lambda)
+            || s.mu == 0
+            || s.mu > s.lambda
+        {
+            return Err(format!("population {} with μ {}", s.lambda, s.mu));
+        }
+        if s.weights.len() != s.lambda {
+            return Err(format!(
+                "{} weights for a population of {}",
+                s.weights.len(),
+                s.lambda
+            ));
+        }
+        let sizes = [
+            (self.cov.nrows(), self.cov.ncols()),
+            (self.b.nrows(), self.b.ncols()),
+            (self.d.len(), m),
+            (self.pc.len(), m),
+            (self.ps.len(), m),
+        ];
+        if sizes[0] != (m, m) || sizes[1] != (m, m) || sizes[2..].iter().any(|&(a, b)| a != b) {
+            return Err(format!(
+                "covariance, eigenvectors or paths not sized for {m} free parameters"
+            ));
+        }
+        if !(self.sigma.is_finite() && self.sigma > 0.0) {
+            return Err(format!("step size σ = {:?}", self.sigma));
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !(finite(self.mean.as_slice())
+            && finite(self.cov.as_slice())
+            && finite(self.b.as_slice())
+            && finite(self.pc.as_slice())
+            && finite(self.ps.as_slice())
+            && finite(&s.weights)
+            && self.d.iter().all(|&x| x.is_finite() && x > 0.0))
+        {
+            return Err("a non-finite mean, covariance or path, or a non-positive scale".into());
+        }
+        if self
+            .lower
+            .iter()
+            .zip(self.upper.iter())
+            .any(|(lo, hi)| lo.is_nan() || hi.is_nan() || lo > hi)
+        {
+            return Err("a lower bound above its upper bound".into());
+        }
+        let rng = serde_json::to_value(&self.rng).map_err(|e| e.to_string())?;
+        if rng_is_zero(&rng) {
+            return Err(
+                "the random generator's state is all zero (it would draw zeros for ever)".into(),
+            );
+        }
+        Ok(())
     }
 
     /// Number of searched (unlocked) coordinates.

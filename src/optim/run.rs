@@ -124,6 +124,14 @@ pub enum RunError {
     /// The scenario file of the run no longer matches its checkpoint.
     #[error("{0}")]
     Mismatch(String),
+    /// Another process holds the run folder.
+    #[error("{}: in use by {holder}; a run folder has one owner at a time", dir.display())]
+    Busy {
+        /// The run folder.
+        dir: PathBuf,
+        /// Who holds it (`pid N on HOST`).
+        holder: String,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
@@ -187,7 +195,7 @@ fn new_round(s: &Scenario, mean: &[f64], round: usize) -> Vec<Member> {
 /// The first checkpoint of a run.
 pub fn initial_checkpoint(s: &Scenario) -> Checkpoint {
     Checkpoint {
-        format: 1,
+        format: CHECKPOINT_FORMAT,
         scenario_hash: s.hash,
         round: 0,
         generation_limit: s.spec.optimizer.generations,
@@ -199,14 +207,98 @@ pub fn initial_checkpoint(s: &Scenario) -> Checkpoint {
     }
 }
 
-/// Reads a checkpoint; a file that does not parse is reported as corrupt.
+/// The checkpoint format this version writes and reads.
+pub const CHECKPOINT_FORMAT: u32 = 2;
+
+/// `checkpoint.json` as written: the format, the FNV-1a hash of the checkpoint's exact JSON text
+/// (16 hex digits), and that text.
+#[derive(Deserialize)]
+struct Envelope<'a> {
+    format: u32,
+    checksum: String,
+    #[serde(borrow)]
+    checkpoint: &'a serde_json::value::RawValue,
+}
+
+/// The text of `checkpoint.json` for `cp`.
+fn checkpoint_text(cp: &Checkpoint) -> String {
+    let body = serde_json::to_string(cp).expect("checkpoint serialises");
+    format!(
+        "{{\"format\":{CHECKPOINT_FORMAT},\"checksum\":\"{:016x}\",\"checkpoint\":{body}}}",
+        crate::scenario::fnv1a(body.as_bytes())
+    )
+}
+
+/// Reads a checkpoint, checking its format, its checksum and that its numbers fit together
+/// ([`Checkpoint::validate`]); anything else is reported as corrupt, and nothing is written.
 pub fn read_checkpoint(dir: &Path) -> Result<Checkpoint, RunError> {
     let path = dir.join("checkpoint.json");
-    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    serde_json::from_str(&text).map_err(|e| RunError::Corrupt {
-        path,
-        message: e.to_string(),
-    })
+    let text = crate::output::read_input(&path).map_err(io(&path))?;
+    let corrupt = |message: String| RunError::Corrupt {
+        path: path.clone(),
+        message,
+    };
+    let envelope: Envelope = serde_json::from_str(&text).map_err(|e| {
+        corrupt(format!(
+            "{e}; a checkpoint is {{\"format\": {CHECKPOINT_FORMAT}, \"checksum\": .., \"checkpoint\": ..}}"
+        ))
+    })?;
+    if envelope.format != CHECKPOINT_FORMAT {
+        return Err(corrupt(format!(
+            "format {} where this version reads format {CHECKPOINT_FORMAT}",
+            envelope.format
+        )));
+    }
+    let body = envelope.checkpoint.get();
+    let sum = format!("{:016x}", crate::scenario::fnv1a(body.as_bytes()));
+    if sum != envelope.checksum {
+        return Err(corrupt(format!(
+            "checksum {} does not match its contents ({sum}): the file was changed or damaged",
+            envelope.checksum
+        )));
+    }
+    let cp: Checkpoint = serde_json::from_str(body).map_err(|e| corrupt(e.to_string()))?;
+    cp.validate().map_err(corrupt)?;
+    Ok(cp)
+}
+
+impl Checkpoint {
+    /// Checks that the checkpoint's parts fit together, so that continuing it cannot index out
+    /// of range, divide by zero or loop for ever.
+    pub fn validate(&self) -> Result<(), String> {
+        use crate::scenario::{MAX_BATCH, MAX_GENERATIONS};
+        if self.format != CHECKPOINT_FORMAT {
+            return Err(format!("inner format {}", self.format));
+        }
+        if self.members.is_empty() || self.members.len() > MAX_BATCH {
+            return Err(format!(
+                "{} batch members (1 to {MAX_BATCH})",
+                self.members.len()
+            ));
+        }
+        if self.generation_limit == 0 || self.generation_limit > MAX_GENERATIONS as u64 {
+            return Err(format!(
+                "generation limit {} (1 to {MAX_GENERATIONS})",
+                self.generation_limit
+            ));
+        }
+        let n = self.members[0].es.mean.len();
+        for (k, m) in self.members.iter().enumerate() {
+            m.es.validate(n).map_err(|e| format!("member {k}: {e}"))?;
+            if m.best_x.len() != n {
+                return Err(format!(
+                    "member {k}: best_x has {} values, not {n}",
+                    m.best_x.len()
+                ));
+            }
+        }
+        if let Some(b) = &self.best
+            && (b.x.len() != n || b.mean.len() != n || b.std.len() != n)
+        {
+            return Err(format!("the best individual does not have {n} values"));
+        }
+        Ok(())
+    }
 }
 
 /// Reads the checkpoint of a run to continue under scenario `s`, refusing one of another
@@ -214,6 +306,16 @@ pub fn read_checkpoint(dir: &Path) -> Result<Checkpoint, RunError> {
 /// saying what to continue with instead.
 pub fn read_checkpoint_of(dir: &Path, s: &Scenario, hint: &str) -> Result<Checkpoint, RunError> {
     let cp = read_checkpoint(dir)?;
+    let n = cp.members[0].es.mean.len();
+    if n != s.params.len() {
+        return Err(RunError::Corrupt {
+            path: dir.join("checkpoint.json"),
+            message: format!(
+                "it holds {n} parameters where the scenario has {}",
+                s.params.len()
+            ),
+        });
+    }
     if cp.scenario_hash != s.hash {
         return Err(RunError::Mismatch(format!(
             "{}: the checkpoint is of another scenario (hash {:016x}, this one's {:016x}); {hint}",
@@ -308,8 +410,7 @@ fn save(dir: &Path, s: &Scenario, cp: &Checkpoint, improved: bool) -> Result<(),
         write_atomic(&p, best_ron(s, best).as_bytes()).map_err(io(&p))?;
     }
     let p = dir.join("checkpoint.json");
-    let text = serde_json::to_string(cp).expect("checkpoint serialises");
-    write_atomic(&p, text.as_bytes()).map_err(io(&p))
+    write_atomic(&p, checkpoint_text(cp).as_bytes()).map_err(io(&p))
 }
 
 /// The search as it stands: the distribution mean and stds (σ·√diag C) of the current round's
@@ -561,8 +662,95 @@ pub fn drive(
     Ok(Outcome::Finished)
 }
 
-/// Creates a run folder and writes `scenario.ron` and `run.json`.
-pub fn create_run_dir(s: &Scenario, root: &Path, name: &str) -> Result<PathBuf, RunError> {
+/// The files a run writes into its folder before its first checkpoint; a folder holding only
+/// these (and no checkpoint) is a run that never got going, and `run` may start it again.
+const FILES_BEFORE_CHECKPOINT: [&str; 5] = [
+    "scenario.ron",
+    "run.json",
+    "log.txt",
+    "start.par",
+    LOCK_FILE,
+];
+
+/// The lock file of a run folder.
+const LOCK_FILE: &str = ".lock";
+
+/// Whether `name` is a temporary file of [`write_atomic`] (`.NAME.tmpPID`).
+fn is_temporary(name: &str) -> bool {
+    name.starts_with('.')
+        && name
+            .rsplit_once(".tmp")
+            .is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// The exclusive hold of one process on a run folder: an advisory lock on its `.lock` file,
+/// which names the holder (pid and host). The operating system releases it when the process
+/// ends, however it ends, so a lock whose holder is gone is simply taken.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+/// Takes the lock of run folder `dir` (which must exist), or names its holder and refuses.
+/// Once held, temporary files that a killed writer left in the folder are removed.
+pub fn lock_run_dir(dir: &Path) -> Result<RunLock, RunError> {
+    use std::io::{Read, Seek, Write};
+    let path = dir.join(LOCK_FILE);
+    let mut file = std::fs::File::options()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io(&path))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut holder = String::new();
+            let _ = file.read_to_string(&mut holder);
+            return Err(RunError::Busy {
+                dir: dir.to_path_buf(),
+                holder: holder.trim().to_string(),
+            });
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(io(&path)(e)),
+    }
+    let host = host_name();
+    file.set_len(0).map_err(io(&path))?;
+    file.rewind().map_err(io(&path))?;
+    writeln!(file, "pid {} on {host}", std::process::id()).map_err(io(&path))?;
+    for entry in std::fs::read_dir(dir).map_err(io(dir))?.flatten() {
+        if entry.file_name().to_str().is_some_and(is_temporary) {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+    Ok(RunLock { _file: file })
+}
+
+/// This machine's host name (`?` if the system does not say).
+fn host_name() -> String {
+    let mut buffer = [0u8; 256];
+    // SAFETY: `gethostname` writes at most `buffer.len()` bytes into the buffer it is given.
+    let rc = unsafe { libc::gethostname(buffer.as_mut_ptr().cast(), buffer.len()) };
+    if rc != 0 {
+        return "?".into();
+    }
+    let end = buffer.iter().position(|&b| b == 0).unwrap_or(buffer.len());
+    String::from_utf8_lossy(&buffer[..end]).into_owned()
+}
+
+/// Creates a run folder, takes its lock and writes `scenario.ron` and `run.json`. Refuses a
+/// folder that holds a run (a checkpoint) or files a run did not write.
+pub fn create_run_dir(
+    s: &Scenario,
+    root: &Path,
+    name: &str,
+) -> Result<(PathBuf, RunLock), RunError> {
+    if !crate::output::is_one_component(name) {
+        return Err(RunError::Mismatch(format!(
+            "run name `{name}`: must be one folder name (not empty, no `/`, not `.` or `..`)"
+        )));
+    }
     let dir = root.join(&s.spec.name).join(name);
     if dir.join("checkpoint.json").exists() {
         return Err(RunError::Mismatch(format!(
@@ -570,7 +758,23 @@ pub fn create_run_dir(s: &Scenario, root: &Path, name: &str) -> Result<PathBuf, 
             dir.display()
         )));
     }
+    if let Ok(entries) = std::fs::read_dir(&dir) {
+        let foreign: Vec<String> = entries
+            .flatten()
+            .filter_map(|e| e.file_name().to_str().map(str::to_string))
+            .filter(|n| !FILES_BEFORE_CHECKPOINT.contains(&n.as_str()) && !is_temporary(n))
+            .collect();
+        if !foreign.is_empty() {
+            return Err(RunError::Mismatch(format!(
+                "{} is not empty ({}): a run starts only in a new folder or one a run left \
+                 before its first checkpoint; choose another --name",
+                dir.display(),
+                foreign.join(", ")
+            )));
+        }
+    }
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let lock = lock_run_dir(&dir)?;
     let p = dir.join("scenario.ron");
     write_atomic(&p, s.resolved_text().as_bytes()).map_err(io(&p))?;
     let info = serde_json::json!({
@@ -594,7 +798,7 @@ pub fn create_run_dir(s: &Scenario, root: &Path, name: &str) -> Result<PathBuf, 
             .as_bytes(),
     )
     .map_err(io(&p))?;
-    Ok(dir)
+    Ok((dir, lock))
 }
 
 /// Default run or sweep folder name: the UTC time as `YYYYMMDD-HHMMSS`.

@@ -130,6 +130,16 @@ pub enum SimError {
         /// Which quantity.
         what: String,
     },
+    /// A state value left every physical bound (a speed over [`MAX_SPEED`], a position over
+    /// [`MAX_DISTANCE`] from the origin): the integration blew up, whether or not it has reached
+    /// infinity yet.
+    #[error("simulation diverged at t = {time:.4} s ({what})")]
+    Diverged {
+        /// Time in s.
+        time: f64,
+        /// Which quantity.
+        what: String,
+    },
     /// rapier quarantined a body (its own non-finite guard).
     #[error("rapier disabled a diverging body at t = {time:.4} s")]
     Quarantined {
@@ -137,6 +147,12 @@ pub enum SimError {
         time: f64,
     },
 }
+
+/// Largest generalised speed (rad/s or m/s) a simulation may reach before it counts as diverged:
+/// a hundred times anything a human body or a prosthesis does.
+pub const MAX_SPEED: f64 = 1000.0;
+/// Largest distance of a DoF's translation from the origin (m) before it counts as diverged.
+pub const MAX_DISTANCE: f64 = 1000.0;
 
 /// Per-contact precomputed data.
 #[derive(Debug, Clone)]
@@ -845,6 +861,26 @@ impl Simulation {
         };
         if !s.q.iter().chain(&s.qdot).all(|v| v.is_finite()) {
             return bad("joint coordinates");
+        }
+        if let Some(d) = s.qdot.iter().position(|v| v.abs() > MAX_SPEED) {
+            return Err(SimError::Diverged {
+                time: s.time,
+                what: format!(
+                    "`{}` moves at {:.3e}, over {MAX_SPEED} rad/s or m/s",
+                    self.model.dofs[d].name, s.qdot[d]
+                ),
+            });
+        }
+        if let Some(d) = (0..s.q.len()).find(|&d| {
+            self.model.dofs[d].kind == DofKind::Translation && s.q[d].abs() > MAX_DISTANCE
+        }) {
+            return Err(SimError::Diverged {
+                time: s.time,
+                what: format!(
+                    "`{}` is {:.3e} m from the origin, over {MAX_DISTANCE} m",
+                    self.model.dofs[d].name, s.q[d]
+                ),
+            });
         }
         if !s
             .muscles
