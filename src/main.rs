@@ -924,9 +924,10 @@ fn optimise(
     };
     if !json {
         println!(
-            "{}: {} parameters, batch {}, {} rounds of {} generations -> {}",
+            "{}: {} parameters ({} free), batch {}, {} rounds of {} generations -> {}",
             s.spec.name,
             s.params.len(),
+            s.params.free().len(),
             s.spec.optimizer.batch,
             s.spec.optimizer.rounds,
             cp.generation_limit,

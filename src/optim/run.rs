@@ -575,6 +575,11 @@ pub fn drive(
         });
         save(dir, s, cp, true)?;
     }
+    let done_of = |cp: &Checkpoint| {
+        cp.round as u64 * cp.generation_limit
+            + cp.members.iter().map(|m| m.generations).max().unwrap_or(0)
+    };
+    let (started, done_at_start) = (std::time::Instant::now(), done_of(cp));
     while !cp.finished {
         let improved = generation(cp, ev, &pool, dir);
         if cp.members.iter().all(|m| m.done.is_some()) {
@@ -608,8 +613,13 @@ pub fn drive(
         save(dir, s, cp, improved)?;
         let row = cp.history.last().expect("a generation ran");
         let best = cp.best.as_ref().map_or(f64::INFINITY, |b| b.score.total);
-        let done_generations = cp.round as u64 * cp.generation_limit
-            + cp.members.iter().map(|m| m.generations).max().unwrap_or(0);
+        let done_generations = done_of(cp);
+        // At most this long to go: members that stall end their round early.
+        let eta = {
+            let done_here = done_generations.saturating_sub(done_at_start).max(1) as f64;
+            let left = total.saturating_sub(done_generations) as f64;
+            format_duration(started.elapsed().as_secs_f64() / done_here * left)
+        };
         match reporter {
             Reporter::Bar => {
                 if let Some(b) = &bar {
@@ -621,7 +631,7 @@ pub fn drive(
                 }
             }
             Reporter::Lines => println!(
-                "round {} generation {:>4}  evaluations {:>7}  best {:.6}  median {:.6}  sigma {:.3e}  {:.1} evals/s",
+                "round {} generation {:>4}  evaluations {:>7}  best {:.6}  median {:.6}  sigma {:.3e}  {:.1} evals/s  ETA {eta}",
                 row.round,
                 row.generation,
                 row.evaluations,
@@ -799,6 +809,16 @@ pub fn create_run_dir(
     )
     .map_err(io(&p))?;
     Ok((dir, lock))
+}
+
+/// A duration in s as `1h02m`, `3m05s` or `12s`.
+fn format_duration(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..60 => format!("{s}s"),
+        60..3600 => format!("{}m{:02}s", s / 60, s % 60),
+        _ => format!("{}h{:02}m", s / 3600, s % 3600 / 60),
+    }
 }
 
 /// Default run or sweep folder name: the UTC time as `YYYYMMDD-HHMMSS`.
