@@ -368,6 +368,11 @@ fn damaged_or_inconsistent_checkpoints_are_refused_before_use() {
             "/members/0/es/strategy/weights",
             serde_json::json!([1.0]),
         ),
+        (
+            "lambda 1e9",
+            "/members/0/es/strategy/lambda",
+            serde_json::json!(1_000_000_000),
+        ),
     ] {
         let mut body = envelope["checkpoint"].clone();
         *body

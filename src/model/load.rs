@@ -1068,8 +1068,13 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
             }
             let limit_stiffness = dof.limit_stiffness.unwrap_or(s.ligaments.stiffness);
             let limit_damping = dof.limit_damping.unwrap_or(s.ligaments.damping);
-            c.non_negative(at, "limit_stiffness", &dwhat, limit_stiffness, "Nm/rad");
-            c.non_negative(at, "limit_damping", &dwhat, limit_damping, "s/rad");
+            // A default from `ligaments` is checked once, at its own line, below.
+            if let Some(k) = dof.limit_stiffness {
+                c.non_negative(at, "limit_stiffness", &dwhat, k, "Nm/rad");
+            }
+            if let Some(d) = dof.limit_damping {
+                c.non_negative(at, "limit_damping", &dwhat, d, "s/rad");
+            }
             c.non_negative(at, "damping", &dwhat, dof.damping, "Nm·s/rad");
             dof_remap.insert(dof.name.clone(), dofs.len());
             indices.push(dofs.len());
@@ -1351,6 +1356,21 @@ fn resolve(d: Draft, sources: &Sources) -> Result<LoadedModel, LoadError> {
     }
 
     // Global settings.
+    let ligaments_at = sources.field(d.top, "ligaments");
+    c.non_negative(
+        ligaments_at,
+        "stiffness",
+        "ligaments",
+        s.ligaments.stiffness,
+        "Nm/rad",
+    );
+    c.non_negative(
+        ligaments_at,
+        "damping",
+        "ligaments",
+        s.ligaments.damping,
+        "s/rad",
+    );
     let g_at = sources.field(d.top, "gravity");
     if !(s.gravity.is_finite() && s.gravity >= 0.0) {
         c.error(
