@@ -78,7 +78,9 @@ enum Command {
     },
     /// Optimise a scenario: batches of CMA-ES runs over the reflex gains (and prosthesis
     /// stiffness and damping), evaluated in parallel, written to results/<scenario>/<run>/
-    /// (scenario.ron, run.json, history.csv, best.par, best.ron, checkpoint.json, log.txt).
+    /// (scenario.ron, run.json, history.csv, best.par, best.ron, checkpoint.json, log.txt, .lock)
+    /// and, when it finishes, report/ (report.md, the SVG plots, analysis.json, and the best's
+    /// trajectory.sto/.csv, motion.mot and external_loads.mot/.xml).
     /// Ctrl-C finishes the current generation, checkpoints and exits; `resume` continues.
     Run {
         /// Scenario file (scenarios/*.ron).
@@ -989,6 +991,13 @@ fn optimise(
         };
         sts_opt::report::write_report(&out, &model, &table, Some(&score), &history, &extras)
             .map_err(|e| anyhow::anyhow!(e))?;
+        // The best's motion beside its report: the trajectory and the OpenSim files.
+        write_atomic(
+            &out.join("trajectory.sto"),
+            sto_string(&table, &model.name, false).as_bytes(),
+        )?;
+        write_atomic(&out.join("trajectory.csv"), csv_string(&table).as_bytes())?;
+        write_opensim_motion(&out, &model, &table)?;
         if !json {
             println!("report: {}", out.join("report.md").display());
         }

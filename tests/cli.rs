@@ -920,3 +920,35 @@ fn robustness_writes_its_table_summary_and_plot_and_refuses_bad_settings() {
         assert!(stderr.contains(says), "{args:?}: {stderr}");
     }
 }
+
+/// A finished run leaves the best's motion beside its report: the trajectory for sts-opt and
+/// the OpenSim motion and external loads.
+#[test]
+fn a_finished_run_writes_the_best_motion_beside_its_report() {
+    let root = common::Scratch::new("cli-run-motion");
+    let out = sts_opt(&[
+        "run",
+        "scenarios/baseline.ron",
+        "--name",
+        "r",
+        "--results",
+        root.to_str().unwrap(),
+        "optimizer.generations=1",
+        "optimizer.population=4",
+        "objective.duration=0.3",
+    ]);
+    assert_succeeded(&out);
+    let report = root.join("baseline/r/report");
+    for file in [
+        "report.md",
+        "trajectory.sto",
+        "trajectory.csv",
+        "motion.mot",
+        "external_loads.mot",
+        "external_loads.xml",
+    ] {
+        assert!(report.join(file).is_file(), "{file}");
+    }
+    let motion = std::fs::read_to_string(report.join("motion.mot")).unwrap();
+    assert!(motion.contains("endheader") && motion.contains("knee_angle_r"));
+}
