@@ -5,7 +5,7 @@
 //! a time bound. A model that loads is also stepped, and a checkpoint that reads is validated.
 //!
 //! The suite runs `CASES` cases per reader; `cargo test --release --test fuzz -- --ignored` runs
-//! `LONG_CASES` per reader.
+//! `LONG_CASES` per reader (the model files on one thread, the other readers on another).
 
 mod common;
 
@@ -248,9 +248,14 @@ fn every_reader_survives_mutated_input() {
 }
 
 #[test]
-#[ignore = "long: 100 000 cases per reader"]
-fn every_reader_survives_a_long_run_of_mutated_input() {
+#[ignore = "long: 100 000 cases"]
+fn model_files_survive_a_long_run_of_mutated_input() {
     model_readers(LONG_CASES);
+}
+
+#[test]
+#[ignore = "long: 100 000 cases per reader"]
+fn scenarios_parameters_tables_and_checkpoints_survive_a_long_run_of_mutated_input() {
     scenario_readers(LONG_CASES);
     par_readers(LONG_CASES);
     checkpoint_readers(LONG_CASES);
