@@ -12,7 +12,7 @@ use sts_opt::model::load::{MAX_SUBSTEPS, MAX_TIME_STEP, MIN_TIME_STEP, load_mode
 use sts_opt::model::{JointFormulation, Model};
 use sts_opt::optim::run::{
     Outcome, Reporter, create_run_dir, current_mean, default_run_name, drive, initial_checkpoint,
-    lock_run_dir, read_checkpoint, read_checkpoint_of,
+    lock_run_dir, read_checkpoint_of,
 };
 use sts_opt::output::{csv_string, read_table, record, sto_string, write_atomic};
 use sts_opt::params::{InitEdit, ParFile, parse_pattern_number, parse_pattern_path};
@@ -588,12 +588,17 @@ fn excitation_controller(model: &Model, spec: &str) -> Result<Box<dyn Controller
 }
 
 /// The .par file at `input`, or a run folder's best.par, with the path it was read from.
-fn read_par(input: &Path) -> Result<(ParFile, PathBuf)> {
-    let path = if input.is_dir() {
+/// The `.par` file `input` names: itself, or a run folder's `best.par`.
+fn par_path(input: &Path) -> PathBuf {
+    if input.is_dir() {
         input.join("best.par")
     } else {
         input.to_path_buf()
-    };
+    }
+}
+
+fn read_par(input: &Path) -> Result<(ParFile, PathBuf)> {
+    let path = par_path(input);
     let text = sts_opt::output::read_input(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
     let par = ParFile::parse(&text, &path.display().to_string())?;
@@ -1127,7 +1132,13 @@ fn run(cli: Cli) -> Result<()> {
             threads,
             json,
         } => {
-            let _lock = lock_run_dir(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+            // Checked before the lock is taken, so that a refused folder is left untouched.
+            if !is_run_folder(&run_dir) {
+                bail!(
+                    "{}: not a run folder (it has no run.json or checkpoint.json)",
+                    run_dir.display()
+                );
+            }
             if !run_dir.join("checkpoint.json").exists() {
                 bail!(
                     "{}: the run stopped before its first checkpoint, so there is nothing to \
@@ -1140,6 +1151,7 @@ fn run(cli: Cli) -> Result<()> {
                         .unwrap_or("NAME")
                 );
             }
+            let _lock = lock_run_dir(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
             let mut s = load_scenario(&run_dir.join("scenario.ron"), &[])
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             let mut cp = read_checkpoint_of(
@@ -1179,7 +1191,12 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let s = load_scenario(&run_dir.join("scenario.ron"), &[])
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let cp = read_checkpoint(&run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let cp = read_checkpoint_of(
+                &run_dir,
+                &s,
+                "scenario.ron was changed; export needs the scenario the run started with",
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
             let best = cp.best.as_ref().with_context(|| {
                 format!(
                     "{}: the run has no evaluated generation yet",
@@ -1235,10 +1252,12 @@ fn run(cli: Cli) -> Result<()> {
             value,
             scenario,
         } => {
-            let mut inputs: Vec<&Path> = vec![&input];
-            inputs.extend(stds_from.as_deref());
-            inputs.extend(stds_of.iter().chain(&values_of).map(|(_, p)| p.as_path()));
-            inputs.extend(scenario.as_deref());
+            // The files read, a run folder standing for its best.par.
+            let mut inputs: Vec<PathBuf> = vec![par_path(&input)];
+            inputs.extend(stds_from.as_deref().map(par_path));
+            inputs.extend(stds_of.iter().chain(&values_of).map(|(_, p)| par_path(p)));
+            inputs.extend(scenario.clone());
+            let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
             refuse_overwrite(&out, &inputs)?;
             let read_each = |list: &[(String, PathBuf)]| -> anyhow::Result<Vec<(String, ParFile)>> {
                 list.iter()
@@ -1562,12 +1581,6 @@ fn run(cli: Cli) -> Result<()> {
             out,
             rate,
         } => {
-            if !(duration.is_finite() && duration > 0.0) {
-                bail!("--duration must be a positive number of seconds");
-            }
-            if !(rate.is_finite() && rate > 0.0) {
-                bail!("--rate must be a positive number of frames per second");
-            }
             refuse_run_folder_as_output(&out)?;
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
@@ -1589,9 +1602,20 @@ fn run(cli: Cli) -> Result<()> {
                     "simulated {:.3} s of `{name}` with the scenario's initial controller (score {:.6}{}) into {}",
                     score.simulated_time,
                     score.total,
-                    score.reason.map_or(String::new(), |r| format!("; {r}")),
+                    score
+                        .reason
+                        .as_deref()
+                        .map_or(String::new(), |r| format!("; {r}")),
                     out.display()
                 );
+                // A failed simulation (it diverged) has no terms, only its reason.
+                if score.terms.is_empty()
+                    && let Some(reason) = &score.reason
+                {
+                    bail!(
+                        "the simulation stopped early: {reason} (the frames up to it are written)"
+                    );
+                }
                 return Ok(());
             }
             let m = Arc::new(load(&model)?);

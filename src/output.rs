@@ -142,14 +142,21 @@ pub fn is_one_component(name: &str) -> bool {
 /// smaller, and a device or a mistaken path (`/dev/zero`) must not fill the memory.
 pub const MAX_INPUT_BYTES: u64 = 64 * 1024 * 1024;
 
-/// Reads a text input file of at most [`MAX_INPUT_BYTES`], refusing a larger one (or an endless
-/// device) after reading that much and nothing more.
+/// Reads a text input file: a regular file of at most [`MAX_INPUT_BYTES`], refusing a larger one
+/// after reading that much and nothing more, and refusing a device or a pipe unread.
 pub fn read_input(path: &Path) -> io::Result<String> {
     use std::io::Read;
-    let file = std::fs::File::open(path)?;
-    if file.metadata()?.is_dir() {
+    // Checked before opening: opening a FIFO would wait for a writer.
+    let kind = std::fs::metadata(path)?.file_type();
+    if kind.is_dir() {
         return Err(io::Error::other("is a folder, not a file"));
     }
+    if !kind.is_file() {
+        return Err(io::Error::other(
+            "is not a regular file (a device or a pipe): refused as an input file",
+        ));
+    }
+    let file = std::fs::File::open(path)?;
     let mut text = String::new();
     file.take(MAX_INPUT_BYTES + 1).read_to_string(&mut text)?;
     if text.len() as u64 > MAX_INPUT_BYTES {

@@ -4,7 +4,8 @@
 
 use crate::evaluate::Evaluator;
 use crate::optim::run::{
-    Outcome, Reporter, create_run_dir, drive, initial_checkpoint, lock_run_dir, read_checkpoint_of,
+    Outcome, Reporter, claim_run_dir, drive, initial_checkpoint, lock_run_dir, read_checkpoint_of,
+    write_run_files,
 };
 use crate::output::write_atomic;
 use crate::params::ParFile;
@@ -291,7 +292,14 @@ impl Sweep<'_> {
         }
         let dir = self.point_dir(k);
         let at = |p: &Path, e: std::io::Error| format!("{}: {e}", p.display());
-        std::fs::create_dir_all(&dir).map_err(|e| at(&dir, e))?;
+        // The point's folder is held before anything is written into it.
+        let resuming = self.resume && dir.join("checkpoint.json").exists();
+        let lock = if resuming {
+            lock_run_dir(&dir)
+        } else {
+            claim_run_dir(&self.root, &self.base.spec.name, &format!("point-{k}")).map(|(_, l)| l)
+        }
+        .map_err(|e| e.to_string())?;
         let start_par = dir.join("start.par");
         let par = ParFile::new(&self.base.params, &values, &values, &stds);
         write_atomic(&start_par, par.to_text().as_bytes()).map_err(|e| at(&start_par, e))?;
@@ -303,21 +311,18 @@ impl Sweep<'_> {
         overrides.push("optimizer.init_use_values=true".into());
         let mut s = load_scenario(self.scenario, &overrides).map_err(|e| e.to_string())?;
         s.spec.optimizer.threads = self.threads;
-        let (dir, mut cp, _lock) = if self.resume && dir.join("checkpoint.json").exists() {
-            let lock = lock_run_dir(&dir).map_err(|e| e.to_string())?;
-            let cp = read_checkpoint_of(
+        let mut cp = if resuming {
+            read_checkpoint_of(
                 &dir,
                 &s,
                 "--resume needs the command line the sweep started with",
             )
-            .map_err(|e| e.to_string())?;
-            (dir, cp, lock)
+            .map_err(|e| e.to_string())?
         } else {
-            let (dir, lock) =
-                create_run_dir(&s, &self.root, &format!("point-{k}")).map_err(|e| e.to_string())?;
-            let cp = initial_checkpoint(&s);
-            (dir, cp, lock)
+            write_run_files(&s, &dir).map_err(|e| e.to_string())?;
+            initial_checkpoint(&s)
         };
+        let _lock = lock;
         let model = s.model.clone();
         let ev = Evaluator::new(s);
         let outcome =

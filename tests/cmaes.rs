@@ -244,3 +244,20 @@ fn a_diagonal_covariance_learns_separable_scales_faster() {
         "diagonal {diagonal} evaluations vs full {full}"
     );
 }
+
+/// `tell` before any `ask` (or twice after one) is refused, not a panic.
+#[test]
+fn tell_without_ask_is_refused() {
+    let mut es = sts_opt::optim::cmaes::CmaEs::new(
+        vec![0.0; 4],
+        &[1.0; 4],
+        vec![-5.0; 4],
+        vec![5.0; 4],
+        None,
+        1,
+    );
+    assert!(es.tell(&[]).is_err());
+    let n = es.ask().len();
+    es.tell(&vec![1.0; n]).unwrap();
+    assert!(es.tell(&vec![1.0; n]).is_err());
+}

@@ -140,7 +140,7 @@ fn files_that_are_not_inputs_are_refused_without_echoing_them() {
         (vec!["resolve", "scenario.ron"], "not a scenario file"),
         (
             vec!["inspect", "/dev/zero"],
-            "larger than 64 MB: refused as an input file",
+            "is not a regular file (a device or a pipe)",
         ),
     ] {
         let before = snapshot(d);
@@ -575,5 +575,48 @@ fn a_diverging_simulation_exits_with_its_reason() {
     assert!(
         stderr.contains("the simulation stopped early: simulation diverged"),
         "{stderr}"
+    );
+}
+
+#[test]
+fn refusals_leave_folders_that_are_not_runs_untouched() {
+    let dir = Scratch::new("hostile-notrun");
+    let root = &*dir;
+    // A folder holding a best.par, as the continuation's step folders do (no run.json).
+    let step = root.join("step");
+    std::fs::create_dir_all(&step).unwrap();
+    std::fs::copy(
+        common::path("results/baseline/best.par"),
+        step.join("best.par"),
+    )
+    .unwrap();
+    refused(
+        root,
+        &["init", "step", "--out", "step/best.par"],
+        1,
+        "that is this command's input",
+    );
+    // `resume` of a folder that is not a run creates no lock file there.
+    refused(root, &["resume", "step"], 1, "not a run folder");
+    assert!(!step.join(".lock").exists());
+}
+
+#[test]
+fn export_refuses_a_checkpoint_its_scenario_does_not_match() {
+    let dir = Scratch::new("hostile-export");
+    let run = small_run(&dir, "r");
+    // The run's scenario.ron edited after the fact: another scenario than the checkpoint's.
+    let path = run.join("scenario.ron");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(
+        &path,
+        text.replacen("generations: 1,", "generations: 2,", 1),
+    )
+    .unwrap();
+    refused(
+        &dir,
+        &["export", run.to_str().unwrap()],
+        1,
+        "the checkpoint is of another scenario",
     );
 }

@@ -433,7 +433,7 @@ impl CmaEs {
     /// product is a matrix–vector or rank-one update (n² each); C^{-1/2}·y is B·z from the kept
     /// draws. Allocates nothing except in the lazy eigendecomposition.
     pub fn tell(&mut self, scores: &[f64]) -> Result<(), TellError> {
-        if scores.len() != self.asked {
+        if self.asked == 0 || scores.len() != self.asked {
             return Err(TellError::Count {
                 asked: self.asked,
                 told: scores.len(),
@@ -447,8 +447,9 @@ impl CmaEs {
         let s = &self.strategy;
         self.order.clear();
         self.order.extend(0..scores.len());
+        // A total order (ties by index), so the unstable sort gives the stable order, in place.
         self.order
-            .sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
+            .sort_unstable_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
         // B and D are those of the `ask` (the eigendecomposition waits for the end of `tell`), so
         // C^{-1/2}·y = B·z for each step.
         self.weighted_step.fill(0.0);
@@ -518,7 +519,7 @@ impl CmaEs {
         self.asked = 0;
         // The lazy gap of pycma (`lazy_gap_evals` 0.5): decompose C again once
         // 0.5·λ/((c1 + cμ)·n) evaluations have passed since the last time.
-        if diagonal || (self.evaluations - self.eigen_evaluations) as f64 > lazy_gap {
+        if diagonal || self.evaluations.saturating_sub(self.eigen_evaluations) as f64 > lazy_gap {
             self.update_eigen();
         }
         Ok(())

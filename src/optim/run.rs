@@ -283,8 +283,17 @@ impl Checkpoint {
             ));
         }
         let n = self.members[0].es.mean.len();
+        if self.round > crate::scenario::MAX_ROUNDS {
+            return Err(format!("round {}", self.round));
+        }
+        if !self.finished && self.members.iter().all(|m| m.done.is_some()) {
+            return Err("every member is done but the run is not finished".into());
+        }
         for (k, m) in self.members.iter().enumerate() {
             m.es.validate(n).map_err(|e| format!("member {k}: {e}"))?;
+            if m.stall_reference.1 > m.generations || m.es.eigen_evaluations > m.es.evaluations {
+                return Err(format!("member {k}: counters run backwards"));
+            }
             if m.best_x.len() != n {
                 return Err(format!(
                     "member {k}: best_x has {} values, not {n}",
@@ -313,6 +322,15 @@ pub fn read_checkpoint_of(dir: &Path, s: &Scenario, hint: &str) -> Result<Checkp
             message: format!(
                 "it holds {n} parameters where the scenario has {}",
                 s.params.len()
+            ),
+        });
+    }
+    if cp.round >= s.spec.optimizer.rounds {
+        return Err(RunError::Corrupt {
+            path: dir.join("checkpoint.json"),
+            message: format!(
+                "it is in round {} of a scenario with {} rounds",
+                cp.round, s.spec.optimizer.rounds
             ),
         });
     }
@@ -516,7 +534,7 @@ fn generation(cp: &mut Checkpoint, ev: &Evaluator, pool: &rayon::ThreadPool, dir
         if m.generations >= cp.generation_limit {
             m.done = Some(format!("reached {} generations", cp.generation_limit));
         } else if o.stall_generations > 0
-            && m.generations - m.stall_reference.1 >= o.stall_generations
+            && m.generations.saturating_sub(m.stall_reference.1) >= o.stall_generations
         {
             let best = m.best.unwrap_or(gen_best);
             if let (Some(reference), _) = m.stall_reference
@@ -611,7 +629,9 @@ pub fn drive(
             }
         }
         save(dir, s, cp, improved)?;
-        let row = cp.history.last().expect("a generation ran");
+        let Some(row) = cp.history.last() else {
+            continue;
+        };
         let best = cp.best.as_ref().map_or(f64::INFINITY, |b| b.score.total);
         let done_generations = done_of(cp);
         // At most this long to go: members that stall end their round early.
@@ -756,12 +776,25 @@ pub fn create_run_dir(
     root: &Path,
     name: &str,
 ) -> Result<(PathBuf, RunLock), RunError> {
+    let (dir, lock) = claim_run_dir(root, &s.spec.name, name)?;
+    write_run_files(s, &dir)?;
+    Ok((dir, lock))
+}
+
+/// Creates (or takes again, if a run left it before its first checkpoint) the run folder
+/// `root/scenario/name` and takes its lock, writing nothing else. Refuses a folder that holds a
+/// run (a checkpoint) or files a run did not write.
+pub fn claim_run_dir(
+    root: &Path,
+    scenario: &str,
+    name: &str,
+) -> Result<(PathBuf, RunLock), RunError> {
     if !crate::output::is_one_component(name) {
         return Err(RunError::Mismatch(format!(
             "run name `{name}`: must be one folder name (not empty, no `/`, not `.` or `..`)"
         )));
     }
-    let dir = root.join(&s.spec.name).join(name);
+    let dir = root.join(scenario).join(name);
     if dir.join("checkpoint.json").exists() {
         return Err(RunError::Mismatch(format!(
             "{} already holds a run; choose another --name or resume it",
@@ -785,6 +818,11 @@ pub fn create_run_dir(
     }
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
     let lock = lock_run_dir(&dir)?;
+    Ok((dir, lock))
+}
+
+/// Writes a new run's `scenario.ron` and `run.json` into its claimed folder.
+pub fn write_run_files(s: &Scenario, dir: &Path) -> Result<(), RunError> {
     let p = dir.join("scenario.ron");
     write_atomic(&p, s.resolved_text().as_bytes()).map_err(io(&p))?;
     let info = serde_json::json!({
@@ -807,8 +845,7 @@ pub fn create_run_dir(
             .expect("json")
             .as_bytes(),
     )
-    .map_err(io(&p))?;
-    Ok((dir, lock))
+    .map_err(io(&p))
 }
 
 /// A duration in s as `1h02m`, `3m05s` or `12s`.

@@ -19,9 +19,7 @@
 //! when the tree is built: nothing here allocates per step.
 
 use rapier3d_f64::math::Pose;
-use rapier3d_f64::na::{
-    Isometry3, Matrix3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vector3, Vector6,
-};
+use rapier3d_f64::na::{Isometry3, Matrix3, Matrix6, Quaternion, UnitQuaternion, Vector3, Vector6};
 use rapier3d_f64::prelude::Multibody;
 
 /// Marks "no parent" in the DoF and link parent tables.
@@ -156,8 +154,8 @@ pub struct TreeDynamics {
     /// The LᵀDL factor of M̃, or of M̃ plus contact terms: D and the rows of L.
     factor_diagonal: Vec<f64>,
     factor_rows: Vec<f64>,
-    /// The DoFs on each link's path to the root, deepest first.
-    link_path: Vec<Vec<usize>>,
+    /// The deepest DoF on each link's path to the root ([`NONE`] for a link with none).
+    link_dof: Vec<usize>,
     /// 1/D of the factor.
     inverse_diagonal: Vec<f64>,
 }
@@ -216,19 +214,23 @@ impl TreeDynamics {
             }
             row_start.push(ancestors.len());
         }
-        let link_path = (0..n_links)
+        // The deepest DoF on each link's path to the root: the link's last, or its nearest
+        // ancestor's; the rest of the path are that DoF's ancestors.
+        let link_dof = (0..n_links)
             .map(|id| {
-                let mut path = Vec::new();
                 let mut link = id;
-                while link != NONE {
-                    path.extend((first_dof[link]..first_dof[link] + dof_count[link]).rev());
+                while link != NONE && dof_count[link] == 0 {
                     link = link_parent[link];
                 }
-                path
+                if link == NONE {
+                    NONE
+                } else {
+                    first_dof[link] + dof_count[link] - 1
+                }
             })
             .collect();
         Self {
-            link_path,
+            link_dof,
             ndofs,
             link_parent,
             first_dof,
@@ -277,7 +279,7 @@ impl TreeDynamics {
             };
             let pose = parent * joint.body_to_parent();
             self.pose[id] = pose;
-            let c = Vector3::new(pose.translation.x, pose.translation.y, pose.translation.z);
+            let c = super::world::to_na(pose.translation);
             let r = pose.rotation;
             let rot = UnitQuaternion::new_unchecked(Quaternion::new(r.w, r.x, r.y, r.z))
                 .to_rotation_matrix()
@@ -301,8 +303,7 @@ impl TreeDynamics {
             let anchor = if self.link_parent[id] == NONE {
                 c
             } else {
-                let a = pose * joint.data.local_frame2.translation;
-                Vector3::new(a.x, a.y, a.z)
+                super::world::to_na(pose * joint.data.local_frame2.translation)
             };
             for a in 0..ndofs {
                 let column = joint_jacobian.column(a);
@@ -317,12 +318,7 @@ impl TreeDynamics {
     /// Pose of link `id` (its centre of mass and axes, world) from the last
     /// [`Self::update_kinematics`].
     pub fn link_pose(&self, id: usize) -> Isometry3<f64> {
-        let p = &self.pose[id];
-        let r = p.rotation;
-        Isometry3::from_parts(
-            Translation3::new(p.translation.x, p.translation.y, p.translation.z),
-            UnitQuaternion::new_unchecked(Quaternion::new(r.w, r.x, r.y, r.z)),
-        )
+        super::world::pose_to_na(&self.pose[id])
     }
 
     /// Link velocities for generalised velocities `qdot`, at the configuration last read.
@@ -409,15 +405,20 @@ impl TreeDynamics {
         self.factor_diagonal.copy_from_slice(&self.mass_diagonal);
         self.factor_rows.copy_from_slice(&self.mass_rows);
         for (link, term) in terms {
-            let path = &self.link_path[*link];
-            for (a, &k) in path.iter().enumerate() {
+            let deepest = self.link_dof[*link];
+            if deepest == NONE {
+                continue;
+            }
+            // The path: the deepest DoF, then its ancestors; each one's own ancestors are the
+            // rest of the path, which is exactly its row.
+            let rest = &self.ancestors[self.row_start[deepest]..self.row_start[deepest + 1]];
+            for k in std::iter::once(deepest).chain(rest.iter().copied()) {
                 let t = term * self.columns[k];
                 self.factor_diagonal[k] += self.columns[k].dot(&t);
-                // The ancestors of path[a] are path[a + 1..], nearest first: row k's layout.
-                let start = self.row_start[k];
-                for (value, &j) in self.factor_rows[start..start + path.len() - a - 1]
+                let row = self.row_start[k]..self.row_start[k + 1];
+                for (value, &j) in self.factor_rows[row.clone()]
                     .iter_mut()
-                    .zip(&path[a + 1..])
+                    .zip(&self.ancestors[row])
                 {
                     *value += self.columns[j].dot(&t);
                 }

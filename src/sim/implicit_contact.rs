@@ -11,9 +11,10 @@
 //! τ being every other generalised force of the step (joints, muscles, gravity, bias). The normal
 //! part of G is the Hunt–Crossley damping −1.5·c·k·d^{3/2}: that force is linear in the normal
 //! velocity, so this part is exact (the depth is the step's start, as for every position force of
-//! semi-implicit Euler). The friction is solved in two passes: first as a damper of its secant
-//! slope F_n·μ(s)/s at the start slip and normal force, then by one Newton step of the Hollars law
-//! about the first pass's slip and normal force (a falling μ′ is taken as 0). G is symmetric and
+//! semi-implicit Euler). The friction is first a damper of its secant slope F_n·μ(s)/s at the start
+//! slip and normal force; where any pair's solved friction is off the Hollars law by more than
+//! [`FRICTION_TOLERANCE`] of its normal force, a second pass takes one Newton step of the law about
+//! the first pass's slip and normal force (a falling μ′ is taken as 0). G is symmetric and
 //! negative semi-definite, so the stiffened matrix stays symmetric positive definite. A pair
 //! whose solved normal force would pull is released and the system solved once more.
 //!

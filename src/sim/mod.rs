@@ -784,7 +784,7 @@ impl Simulation {
 
     /// One semi-implicit Euler step of our own dynamics: M̃·(v⁺ − v) = dt·(τ − bias − D·v −
     /// K·(q − q₀) − dt·K·v) with M̃ = M + dt·D + dt²·K, the contacts solved into v⁺ when they are
-    /// linearly implicit, then q⁺ = q ⊕ dt·v⁺ and rapier's forward kinematics.
+    /// linearly implicit, then q⁺ = q ⊕ dt·v⁺ and forward kinematics on rapier's joint transforms.
     fn step_crba(&mut self, dt: f64) {
         let Some(crba) = self.crba.as_deref_mut() else {
             return;
@@ -831,6 +831,9 @@ impl Simulation {
                 );
             }
             _ => {
+                if let Some(solver) = crba.contact.as_mut() {
+                    solver.forces.clear();
+                }
                 crba.tree.factorise_with_body_terms(&[]);
                 crba.tree.solve(&mut crba.force);
                 for (v, a) in crba.velocity.iter_mut().zip(&crba.force) {

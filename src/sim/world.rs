@@ -51,7 +51,8 @@ pub fn to_na(v: Vector) -> Vector3<f64> {
     Vector3::new(v.x, v.y, v.z)
 }
 
-fn pose_to_na(p: &Pose) -> Isometry3<f64> {
+/// A rapier pose as a nalgebra isometry.
+pub fn pose_to_na(p: &Pose) -> Isometry3<f64> {
     let r = p.rotation;
     Isometry3::from_parts(
         Translation3::new(p.translation.x, p.translation.y, p.translation.z),
