@@ -385,76 +385,75 @@ enum Command {
     },
 }
 
-/// A simulated duration in s: positive, finite, at most 600 s.
+/// `text` as a number within `range`, or the error `expected` (NaN is in no range).
+fn number_within<T>(
+    text: &str,
+    range: std::ops::RangeInclusive<T>,
+    expected: String,
+) -> Result<T, String>
+where
+    T: std::str::FromStr + PartialOrd,
+    T::Err: std::fmt::Display,
+{
+    let v: T = text.parse().map_err(|e| format!("{e}"))?;
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(expected)
+    }
+}
+
+/// A simulated duration in s: positive, at most 600 s.
 fn duration_seconds(text: &str) -> Result<f64, String> {
-    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
-    if v.is_finite() && v > 0.0 && v <= sts_opt::scenario::MAX_DURATION {
+    let max = sts_opt::scenario::MAX_DURATION;
+    let v = number_within(
+        text,
+        0.0..=max,
+        format!("must be a positive number of seconds, at most {max}"),
+    )?;
+    if v > 0.0 {
         Ok(v)
     } else {
         Err(format!(
-            "must be a positive number of seconds, at most {}",
-            sts_opt::scenario::MAX_DURATION
+            "must be a positive number of seconds, at most {max}"
         ))
     }
 }
 
 /// Frames per simulated second: positive, at most 100 000.
 fn frame_rate(text: &str) -> Result<f64, String> {
-    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
-    if v.is_finite() && v > 0.0 && v <= 100_000.0 {
-        Ok(v)
-    } else {
-        Err("must be a positive number of frames per second, at most 100000".into())
+    let expected = "must be a positive number of frames per second, at most 100000".to_string();
+    match number_within(text, 0.0..=100_000.0, expected.clone())? {
+        v if v > 0.0 => Ok(v),
+        _ => Err(expected),
     }
 }
 
 /// An integration time step in s, within the model files' bounds.
 fn time_step(text: &str) -> Result<f64, String> {
     use sts_opt::model::load::{MAX_TIME_STEP, MIN_TIME_STEP};
-    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
-    if (MIN_TIME_STEP..=MAX_TIME_STEP).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!(
-            "expected between {MIN_TIME_STEP} and {MAX_TIME_STEP} s"
-        ))
-    }
+    number_within(
+        text,
+        MIN_TIME_STEP..=MAX_TIME_STEP,
+        format!("expected between {MIN_TIME_STEP} and {MAX_TIME_STEP} s"),
+    )
 }
 
 /// A worker thread count: 0 (all cores) to 1024.
 fn thread_count(text: &str) -> Result<usize, String> {
-    let v: usize = text.parse().map_err(|e| format!("{e}"))?;
-    if v <= sts_opt::scenario::MAX_THREADS {
-        Ok(v)
-    } else {
-        Err(format!(
-            "must be at most {}",
-            sts_opt::scenario::MAX_THREADS
-        ))
-    }
+    let max = sts_opt::scenario::MAX_THREADS;
+    number_within(text, 0..=max, format!("must be at most {max}"))
 }
 
 /// A rapier substep count, 1 to 64.
 fn substep_count(text: &str) -> Result<usize, String> {
-    let v: usize = text.parse().map_err(|e| format!("{e}"))?;
-    if (1..=sts_opt::model::load::MAX_SUBSTEPS).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!(
-            "must be between 1 and {}",
-            sts_opt::model::load::MAX_SUBSTEPS
-        ))
-    }
+    let max = sts_opt::model::load::MAX_SUBSTEPS;
+    number_within(text, 1..=max, format!("must be between 1 and {max}"))
 }
 
 /// A count of 1 to 10 000 (samples, evaluations, dimensions).
 fn count_up_to_10_000(text: &str) -> Result<usize, String> {
-    let v: usize = text.parse().map_err(|e| format!("{e}"))?;
-    if (1..=10_000).contains(&v) {
-        Ok(v)
-    } else {
-        Err("must be between 1 and 10000".into())
-    }
+    number_within(text, 1..=10_000, "must be between 1 and 10000".into())
 }
 
 /// `path` made absolute through its existing part (the file itself may not exist yet), so that two

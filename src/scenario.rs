@@ -1109,6 +1109,17 @@ fn negative_weight(v: &serde_json::Value) -> Option<(String, String, String)> {
     search(v, "objective")
 }
 
+/// A neural delay (s) within 0 to [`MAX_DELAY`], or the problem at the quoted name `at`.
+fn check_delay(delay: f64, at: &str, what: &str) -> Result<(), Problem> {
+    if (0.0..=MAX_DELAY).contains(&delay) {
+        return Ok(());
+    }
+    Err((
+        format!("\"{at}\""),
+        format!("{what}: delay must be between 0 and {MAX_DELAY} s, found {delay:?}"),
+    ))
+}
+
 /// Largest worker thread count a scenario may ask for.
 pub const MAX_THREADS: usize = 1024;
 /// Largest generation budget per round.
@@ -1219,15 +1230,7 @@ fn build_parameters(
             Some(s) => muscle(s)?,
             None => target,
         };
-        if !(0.0..=MAX_DELAY).contains(&r.delay) {
-            return Err((
-                format!("\"{}\"", r.target),
-                format!(
-                    "reflex on `{}`: delay must be between 0 and {MAX_DELAY} s, found {:?}",
-                    r.target, r.delay
-                ),
-            ));
-        }
+        check_delay(r.delay, &r.target, &format!("reflex on `{}`", r.target))?;
         let stem = match &r.source {
             Some(s) => format!("{}-{}", side(&r.target), side(s)),
             None => side(&r.target),
@@ -1262,15 +1265,11 @@ fn build_parameters(
                 ),
             )
         })?;
-        if !(0.0..=MAX_DELAY).contains(&v.delay) {
-            return Err((
-                format!("\"{}\"", v.dof),
-                format!(
-                    "vestibular reflex on `{}`: delay must be between 0 and {MAX_DELAY} s, found {:?}",
-                    v.target, v.delay
-                ),
-            ));
-        }
+        check_delay(
+            v.delay,
+            &v.dof,
+            &format!("vestibular reflex on `{}`", v.target),
+        )?;
         let stem = format!("{}-{}", side(&v.target), v.dof);
         vestibular.push(VestibularLayout {
             target,
@@ -1302,15 +1301,11 @@ fn build_parameters(
                 format!("trunk controller: unknown body `{}`", t.body),
             )
         })?;
-        if !(0.0..=MAX_DELAY).contains(&t.delay) {
-            return Err((
-                format!("\"{}\"", t.body),
-                format!(
-                    "trunk controller on `{}`: delay must be between 0 and {MAX_DELAY} s, found {:?}",
-                    t.actuator, t.delay
-                ),
-            ));
-        }
+        check_delay(
+            t.delay,
+            &t.body,
+            &format!("trunk controller on `{}`", t.actuator),
+        )?;
         let stem = t.actuator.clone();
         trunk.push(TrunkLayout {
             actuator,

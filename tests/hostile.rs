@@ -378,27 +378,26 @@ fn damaged_or_inconsistent_checkpoints_are_refused_before_use() {
         *body
             .pointer_mut(pointer)
             .unwrap_or_else(|| panic!("{what}")) = value;
-        let text = serde_json::to_string(&body).unwrap();
-        let sum = format!("{:016x}", sts_opt::scenario::fnv1a(text.as_bytes()));
-        std::fs::write(
-            &path,
-            format!("{{\"format\":2,\"checksum\":\"{sum}\",\"checkpoint\":{text}}}"),
-        )
-        .unwrap();
+        write_with_checksum(&path, &body);
         refused(&dir, &["resume", run_arg], 1, "the checkpoint is corrupted");
     }
     // The random generator's state all zero.
     let mut body = envelope["checkpoint"].clone();
     let rng = body.pointer_mut("/members/0/es/rng").unwrap();
     *rng = zeroed(rng);
-    let text = serde_json::to_string(&body).unwrap();
+    write_with_checksum(&path, &body);
+    refused(&dir, &["resume", run_arg], 1, "all zero");
+}
+
+/// Writes checkpoint contents `body` as a checkpoint file whose checksum matches them.
+fn write_with_checksum(path: &Path, body: &serde_json::Value) {
+    let text = serde_json::to_string(body).unwrap();
     let sum = format!("{:016x}", sts_opt::scenario::fnv1a(text.as_bytes()));
     std::fs::write(
-        &path,
+        path,
         format!("{{\"format\":2,\"checksum\":\"{sum}\",\"checkpoint\":{text}}}"),
     )
     .unwrap();
-    refused(&dir, &["resume", run_arg], 1, "all zero");
 }
 
 fn zeroed(v: &serde_json::Value) -> serde_json::Value {
