@@ -150,8 +150,6 @@ struct SensorHistory {
     data: Vec<f64>,
     /// Number of samples pushed so far.
     count: usize,
-    /// Spacing of samples in s.
-    spacing: f64,
 }
 
 impl SensorHistory {
@@ -162,7 +160,6 @@ impl SensorHistory {
             capacity,
             data: vec![0.0; channels * capacity],
             count: 0,
-            spacing,
         }
     }
 
@@ -172,27 +169,60 @@ impl SensorHistory {
         self.count += 1;
     }
 
-    fn sample(&self, index: usize, channel: usize) -> f64 {
-        self.data[(index % self.capacity) * self.channels + channel]
+    /// Start of sample `index`'s row in `data`.
+    fn row(&self, index: usize) -> usize {
+        (index % self.capacity) * self.channels
     }
 
-    /// Value of `channel` at `delay` s before the newest sample, interpolated linearly; before the
-    /// first sample, the first sample.
-    fn delayed(&self, channel: usize, delay: f64) -> f64 {
+    /// Where every channel's value `back` samples (a delay over the spacing, computed once when
+    /// the controller is bound) before the newest one is read: the two samples around it and
+    /// the linear weight of the newer; before the first sample, the first sample. A delay that is
+    /// a whole number of samples reads one sample.
+    fn tap(&self, back: f64) -> Tap {
         let newest = self.count - 1;
-        let back = delay / self.spacing;
         let at = newest as f64 - back;
         if at <= 0.0 {
-            return self.sample(0, channel);
+            let first = self.row(0);
+            return Tap {
+                older: first,
+                newer: first,
+                frac: 0.0,
+            };
         }
-        let i0 = at.floor() as usize;
+        // `at` > 0, so truncation is the floor.
+        let i0 = at as usize;
         let frac = at - i0 as f64;
-        let a = self.sample(i0, channel);
+        let older = self.row(i0);
         if frac < 1e-12 {
+            return Tap {
+                older,
+                newer: older,
+                frac: 0.0,
+            };
+        }
+        Tap {
+            older,
+            newer: self.row(i0 + 1),
+            frac,
+        }
+    }
+
+    /// Value of `channel` at `tap`.
+    fn read(&self, tap: Tap, channel: usize) -> f64 {
+        let a = self.data[tap.older + channel];
+        if tap.frac == 0.0 {
             return a;
         }
-        a + (self.sample(i0 + 1, channel) - a) * frac
+        a + (self.data[tap.newer + channel] - a) * tap.frac
     }
+}
+
+/// A delayed reading position in the sensor history ([`SensorHistory::tap`]).
+#[derive(Debug, Clone, Copy)]
+struct Tap {
+    older: usize,
+    newer: usize,
+    frac: f64,
 }
 
 /// A bound two-phase reflex controller.
@@ -203,6 +233,8 @@ pub struct ReflexController {
     standing_transition: f64,
     length_offset: f64,
     c0: [Vec<f64>; MAX_PHASES],
+    /// Per reflex, vestibular and trunk entry: its targets, its delay in samples (delay over the
+    /// time step: the sensor history holds one sample a step) and its gains per phase.
     muscle: Vec<(usize, usize, f64, [MonoGains; MAX_PHASES])>,
     vestibular: Vec<(usize, usize, f64, [PdGains; MAX_PHASES])>,
     trunk: Vec<(usize, usize, usize, f64, [PdGains; MAX_PHASES])>,
@@ -231,7 +263,7 @@ impl ControllerLayout {
                     kv: get(x, &r.kv, p),
                     kf: get(x, &r.kf, p),
                 });
-                (r.target, r.source, r.delay, g)
+                (r.target, r.source, r.delay / model.time_step, g)
             })
             .collect();
         let mut vestibular_sources: Vec<VestibularSource> = Vec::new();
@@ -251,7 +283,7 @@ impl ControllerLayout {
                     kp: get(x, &v.kp, p),
                     kv: get(x, &v.kv, p),
                 });
-                (v.target, slot, v.delay, g)
+                (v.target, slot, v.delay / model.time_step, g)
             })
             .collect();
         let trunk = self
@@ -263,7 +295,7 @@ impl ControllerLayout {
                     kp: get(x, &t.kp, p),
                     kv: get(x, &t.kv, p),
                 });
-                (t.actuator, t.body, t.axis, t.delay, g)
+                (t.actuator, t.body, t.axis, t.delay / model.time_step, g)
             })
             .collect::<Vec<_>>();
         let channels = 3 * n + 2 * vestibular_sources.len() + 2 * self.trunk.len();
@@ -358,25 +390,28 @@ impl Controller for ReflexController {
         let n = self.optimal_lengths.len();
         excitations.copy_from_slice(&self.c0[phase]);
         let h = &self.history;
-        for &(target, source, delay, gains) in &self.muscle {
+        for &(target, source, back, gains) in &self.muscle {
             let g = gains[phase];
-            let l = h.delayed(3 * source, delay);
-            let v = h.delayed(3 * source + 1, delay);
-            let f = h.delayed(3 * source + 2, delay);
+            let tap = h.tap(back);
+            let l = h.read(tap, 3 * source);
+            let v = h.read(tap, 3 * source + 1);
+            let f = h.read(tap, 3 * source + 2);
             excitations[target] += g.kl * (l - self.length_offset) + g.kv * v.max(0.0) + g.kf * f;
         }
-        for &(target, slot, delay, gains) in &self.vestibular {
+        for &(target, slot, back, gains) in &self.vestibular {
             let g = gains[phase];
-            let q = h.delayed(3 * n + 2 * slot, delay);
-            let qd = h.delayed(3 * n + 2 * slot + 1, delay);
+            let tap = h.tap(back);
+            let q = h.read(tap, 3 * n + 2 * slot);
+            let qd = h.read(tap, 3 * n + 2 * slot + 1);
             excitations[target] += g.kp * (g.p0 - q) - g.kv * qd;
         }
         torques.fill(0.0);
         let base = 3 * n + 2 * self.vestibular_sources.len();
-        for (k, &(actuator, _, _, delay, gains)) in self.trunk.iter().enumerate() {
+        for (k, &(actuator, _, _, back, gains)) in self.trunk.iter().enumerate() {
             let g = gains[phase];
-            let theta = h.delayed(base + 2 * k, delay);
-            let omega = h.delayed(base + 2 * k + 1, delay);
+            let tap = h.tap(back);
+            let theta = h.read(tap, base + 2 * k);
+            let omega = h.read(tap, base + 2 * k + 1);
             torques[actuator] += g.kp * (g.p0 - theta) - g.kv * omega;
         }
     }
