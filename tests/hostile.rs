@@ -619,3 +619,31 @@ fn export_refuses_a_checkpoint_its_scenario_does_not_match() {
         "the checkpoint is of another scenario",
     );
 }
+
+/// Two `run`s of one name at once: while the first holds its folder before its first checkpoint
+/// (the lock taken, only scenario.ron and run.json written), the second names the holder and
+/// refuses, writing nothing.
+#[test]
+fn a_second_run_of_one_name_refuses_while_the_first_holds_the_folder() {
+    let dir = Scratch::new("hostile-twin");
+    let root = &*dir;
+    let folder = root.join("results/baseline/r");
+    std::fs::create_dir_all(&folder).unwrap();
+    std::fs::write(folder.join("run.json"), "{\"program\": \"sts-opt\"}").unwrap();
+    let lock = sts_opt::optim::run::lock_run_dir(&folder).unwrap();
+    let scenario = common::path("scenarios/baseline.ron");
+    refused(
+        root,
+        &[
+            "run",
+            scenario.to_str().unwrap(),
+            "--name",
+            "r",
+            "--results",
+            "results",
+        ],
+        1,
+        &format!("in use by pid {}", std::process::id()),
+    );
+    drop(lock);
+}
