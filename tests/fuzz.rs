@@ -5,7 +5,7 @@
 //! a time bound. A model that loads is also stepped, and a checkpoint that reads is validated.
 //!
 //! The suite runs `CASES` cases per reader; `cargo test --release --test fuzz -- --ignored` runs
-//! `LONG_CASES` per reader (the model files on one thread, the other readers on another).
+//! `LONG_CASES` per reader (model files, checkpoints and the other readers in three tests).
 
 mod common;
 
@@ -189,25 +189,42 @@ fn par_readers(cases: usize) {
 fn checkpoint_readers(cases: usize) {
     let dir = Scratch::new("fuzz-checkpoint");
     let scenario = common::path("scenarios/baseline.ron");
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"))
-        .args([
-            "run",
-            scenario.to_str().unwrap(),
-            "--name",
-            "r",
-            "--results",
-            dir.to_str().unwrap(),
-            "optimizer.generations=1",
-            "optimizer.population=4",
-            "objective.duration=0.1",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let best = common::path("results/baseline/best.par");
+    let small = dir.join("small.par");
+    let sts_opt = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_sts-opt"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    // Four free parameters: a 48 kB checkpoint with every part a full one has (a 301-free one is
+    // 4.9 MB, too slow to write and parse 100 000 times).
+    sts_opt(&[
+        "init",
+        best.to_str().unwrap(),
+        "--only",
+        "phase1.vasti.*",
+        "--out",
+        small.to_str().unwrap(),
+    ]);
+    sts_opt(&[
+        "run",
+        scenario.to_str().unwrap(),
+        "--name",
+        "r",
+        "--results",
+        dir.to_str().unwrap(),
+        "--init",
+        small.to_str().unwrap(),
+        "optimizer.generations=1",
+        "optimizer.population=4",
+        "objective.duration=0.1",
+    ]);
     let run_dir = dir.join("baseline/r");
     let path = run_dir.join("checkpoint.json");
     let original = std::fs::read_to_string(&path).unwrap();
@@ -255,8 +272,13 @@ fn model_files_survive_a_long_run_of_mutated_input() {
 
 #[test]
 #[ignore = "long: 100 000 cases per reader"]
-fn scenarios_parameters_tables_and_checkpoints_survive_a_long_run_of_mutated_input() {
+fn scenarios_parameters_and_tables_survive_a_long_run_of_mutated_input() {
     scenario_readers(LONG_CASES);
     par_readers(LONG_CASES);
+}
+
+#[test]
+#[ignore = "long: 100 000 cases per reader"]
+fn checkpoints_survive_a_long_run_of_mutated_input() {
     checkpoint_readers(LONG_CASES);
 }
