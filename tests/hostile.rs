@@ -647,3 +647,24 @@ fn a_second_run_of_one_name_refuses_while_the_first_holds_the_folder() {
     );
     drop(lock);
 }
+
+/// An output folder that cannot be made (here under /proc, which even root cannot write) is named
+/// with the system's reason, not the bare reason alone.
+#[test]
+fn an_unwritable_output_folder_is_named_with_the_reason() {
+    let dir = Scratch::new("hostile-unwritable");
+    let model = common::path("scenarios/models/baseline.ron");
+    refused(
+        &dir,
+        &[
+            "simulate",
+            model.to_str().unwrap(),
+            "--duration",
+            "0.1",
+            "--out",
+            "/proc/sts-opt/out",
+        ],
+        1,
+        "cannot create /proc/sts-opt/out: No such file or directory",
+    );
+}
