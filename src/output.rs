@@ -142,12 +142,13 @@ pub fn is_one_component(name: &str) -> bool {
 /// smaller, and a device or a mistaken path (`/dev/zero`) must not fill the memory.
 pub const MAX_INPUT_BYTES: u64 = 64 * 1024 * 1024;
 
-/// Reads a text input file: a regular file of at most [`MAX_INPUT_BYTES`], refusing a larger one
-/// after reading that much and nothing more, and refusing a device or a pipe unread.
+/// Reads a text input file: a regular file of at most [`MAX_INPUT_BYTES`]; a larger one, a device
+/// or a pipe is refused unread (one that grows while read, after that much).
 pub fn read_input(path: &Path) -> io::Result<String> {
     use std::io::Read;
     // Checked before opening: opening a FIFO would wait for a writer.
-    let kind = std::fs::metadata(path)?.file_type();
+    let metadata = std::fs::metadata(path)?;
+    let kind = metadata.file_type();
     if kind.is_dir() {
         return Err(io::Error::other("is a folder, not a file"));
     }
@@ -156,16 +157,24 @@ pub fn read_input(path: &Path) -> io::Result<String> {
             "is not a regular file (a device or a pipe): refused as an input file",
         ));
     }
+    if metadata.len() > MAX_INPUT_BYTES {
+        return Err(too_large());
+    }
     let file = std::fs::File::open(path)?;
     let mut text = String::new();
     file.take(MAX_INPUT_BYTES + 1).read_to_string(&mut text)?;
+    // A file that grew while it was read.
     if text.len() as u64 > MAX_INPUT_BYTES {
-        return Err(io::Error::other(format!(
-            "larger than {} MB: refused as an input file",
-            MAX_INPUT_BYTES / (1024 * 1024)
-        )));
+        return Err(too_large());
     }
     Ok(text)
+}
+
+fn too_large() -> io::Error {
+    io::Error::other(format!(
+        "larger than {} MB: refused as an input file",
+        MAX_INPUT_BYTES / (1024 * 1024)
+    ))
 }
 
 /// Writes `contents` to `path` atomically: a temporary file beside it, then a rename.

@@ -134,6 +134,11 @@ fn files_that_are_not_inputs_are_refused_without_echoing_them() {
     )
     .unwrap();
     std::fs::write(d.join("scenario.ron"), "ScenarioPatch(base: \"secret\")\n").unwrap();
+    // 65 MB of nothing, without writing them: a sparse file.
+    std::fs::File::create(d.join("huge.ron"))
+        .unwrap()
+        .set_len(65 * 1024 * 1024)
+        .unwrap();
     for (args, says) in [
         (vec!["inspect", "secret"], "not a model file"),
         (vec!["inspect", "patch.ron"], "not a model file"),
@@ -141,6 +146,10 @@ fn files_that_are_not_inputs_are_refused_without_echoing_them() {
         (
             vec!["inspect", "/dev/zero"],
             "is not a regular file (a device or a pipe)",
+        ),
+        (
+            vec!["inspect", "huge.ron"],
+            "larger than 64 MB: refused as an input file",
         ),
     ] {
         let before = snapshot(d);
