@@ -183,23 +183,27 @@ impl TreeDynamics {
             first_dof[id] = link.assembly_id();
             dof_count[id] = link.joint().ndofs();
         }
+        // The deepest DoF on each link's path to the root: the link's last, or its nearest
+        // ancestor's (links come parents first, so a parent's is known before its children's).
+        let mut link_dof = vec![NONE; n_links];
+        for id in 0..n_links {
+            link_dof[id] = if dof_count[id] > 0 {
+                first_dof[id] + dof_count[id] - 1
+            } else {
+                match link_parent[id] {
+                    NONE => NONE,
+                    p => link_dof[p],
+                }
+            };
+        }
         let mut dof_parent = vec![NONE; ndofs];
         for id in 0..n_links {
             for a in 0..dof_count[id] {
                 let k = first_dof[id] + a;
-                dof_parent[k] = if a > 0 {
-                    k - 1
-                } else {
-                    // The last DoF of the nearest ancestor link that has any.
-                    let mut p = link_parent[id];
-                    while p != NONE && dof_count[p] == 0 {
-                        p = link_parent[p];
-                    }
-                    if p == NONE {
-                        NONE
-                    } else {
-                        first_dof[p] + dof_count[p] - 1
-                    }
+                dof_parent[k] = match (a, link_parent[id]) {
+                    (0, NONE) => NONE,
+                    (0, p) => link_dof[p],
+                    _ => k - 1,
                 };
                 assert!(dof_parent[k] == NONE || dof_parent[k] < k);
             }
@@ -214,21 +218,6 @@ impl TreeDynamics {
             }
             row_start.push(ancestors.len());
         }
-        // The deepest DoF on each link's path to the root: the link's last, or its nearest
-        // ancestor's; the rest of the path are that DoF's ancestors.
-        let link_dof = (0..n_links)
-            .map(|id| {
-                let mut link = id;
-                while link != NONE && dof_count[link] == 0 {
-                    link = link_parent[link];
-                }
-                if link == NONE {
-                    NONE
-                } else {
-                    first_dof[link] + dof_count[link] - 1
-                }
-            })
-            .collect();
         Self {
             link_dof,
             ndofs,
