@@ -58,6 +58,9 @@ pub struct ImplicitContact {
     /// Start spatial velocity V⁰ of each contact body, and the solved V.
     start_body_velocity: Vec<Vector6<f64>>,
     body_velocity: Vec<Vector6<f64>>,
+    /// Each pair's point velocity at the last solve (m/s, world), read by the refined
+    /// linearisation and the convergence test.
+    solved_velocity: Vec<Vector3<f64>>,
     /// Start point velocities u⁰ and, per pair, the linearisation (f⁰, G).
     start_velocity: Vec<Vector3<f64>>,
     linear_force: Vec<Vector3<f64>>,
@@ -127,6 +130,7 @@ impl ImplicitContact {
             pair_body: Vec::with_capacity(max_pairs),
             start_body_velocity: Vec::with_capacity(max_bodies),
             body_velocity: Vec::with_capacity(max_bodies),
+            solved_velocity: Vec::with_capacity(max_pairs),
             start_velocity: Vec::with_capacity(max_pairs),
             linear_force: Vec::with_capacity(max_pairs),
             slope: Vec::with_capacity(max_pairs),
@@ -214,7 +218,7 @@ impl ImplicitContact {
             }
             let n = pair.normal;
             let load = self.forces[i].dot(&n).max(0.0);
-            let u = point_velocity(&self.body_velocity[self.pair_body[i]], &pair.point);
+            let u = self.solved_velocity[i];
             let slip_velocity = u - n * u.dot(&n);
             let law =
                 -slip_velocity * (load * friction_secant(&pair.props, slip_velocity.norm(), v_t));
@@ -252,11 +256,7 @@ impl ImplicitContact {
                 (0.0, 0.0)
             };
             let (end, load) = if refine {
-                let v = &self.body_velocity[self.pair_body[i]];
-                (
-                    point_velocity(v, &pair.point),
-                    self.forces[i].dot(&n).max(0.0),
-                )
+                (self.solved_velocity[i], self.forces[i].dot(&n).max(0.0))
             } else {
                 (u, f_n)
             };
@@ -318,10 +318,12 @@ impl ImplicitContact {
                 .push(tree.link_velocity_of(link, velocity));
         }
         self.forces.clear();
+        self.solved_velocity.clear();
         for (i, pair) in self.pairs.iter().enumerate() {
             let u = point_velocity(&self.body_velocity[self.pair_body[i]], &pair.point);
             self.forces
                 .push(self.linear_force[i] + self.slope[i] * (u - self.start_velocity[i]));
+            self.solved_velocity.push(u);
         }
     }
 }
